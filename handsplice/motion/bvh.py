@@ -1,0 +1,377 @@
+"""BVH reading and writing.
+
+The HIERARCHY is small and parsed token by token in Python, so every error can name its line.
+The MOTION block can be 100 MB: np.loadtxt's C parser reads and width-checks it in one pass, and
+only when that fast path fails does a line-by-line Python scan run to say where and why."""
+
+from __future__ import annotations
+
+import io
+import re
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from handsplice.errors import BVHError
+from handsplice.motion.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Joint, Motion
+
+_CHANNELS = {c.upper(): c for c in POSITION_CHANNELS + ROTATION_CHANNELS}
+_FRAMES = re.compile(r"^\s*frames\s*:?\s*(\S+)\s*$", re.IGNORECASE)
+_FRAME_TIME = re.compile(r"^\s*frame\s*time\s*:?\s*(\S+)\s*$", re.IGNORECASE)
+_NUM = "%.10g"  # exact for the 6-7 digits files carry; <=5e-7 absolute error below 1e4
+
+
+class BVHWarning(UserWarning):
+    """The file is usable but not what it declares (e.g. more rows than `Frames:`)."""
+
+
+@dataclass
+class BVHHeader:
+    joints: list[Joint]
+    frame_time: float
+    n_frames: int  # as declared by `Frames:`
+    n_channels: int
+
+
+# ---------------------------------------------------------------- reading
+
+
+def parse_bvh(text: str, source: str = "<bvh>") -> Motion:
+    end = _header_end(text, eof=True)
+    head_text = text if end is None else text[:end]
+    header, first_line = _parse_header(head_text, source)
+    body = text[end:].encode("utf-8", errors="replace")
+    data = _parse_rows(body, header, first_line, source)
+    return Motion(header.joints, header.frame_time, data, name=Path(source).stem if source != "<bvh>" else "clip")
+
+
+def read_bvh(path: str | Path) -> Motion:
+    path = Path(path)
+    with open(path, "rb") as f:
+        header, first_line, end = _read_header(f, str(path))
+        f.seek(end)
+        body = f.read()
+    data = _parse_rows(body, header, first_line, str(path))
+    return Motion(header.joints, header.frame_time, data, name=path.stem)
+
+
+def read_bvh_header(path: str | Path) -> BVHHeader:
+    """HIERARCHY and Frames/Frame Time only: reads the start of the file, never the rows."""
+    with open(path, "rb") as f:
+        return _read_header(f, str(path))[0]
+
+
+def _read_header(f, source: str) -> tuple[BVHHeader, int, int]:
+    """Read growing chunks until the header end is in view (latin-1 keeps byte offsets)."""
+    buf = b""
+    while True:
+        chunk = f.read(max(1 << 16, len(buf)))
+        buf += chunk
+        end = _header_end(buf.decode("latin-1"), eof=not chunk)
+        if end is not None or not chunk:
+            break
+    head = buf if end is None else buf[:end]
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError:
+        text = head.decode("latin-1")
+    header, first_line = _parse_header(text, source)
+    return header, first_line, len(head)
+
+
+def _header_end(text: str, eof: bool) -> int | None:
+    """Offset just past the two non-blank lines after MOTION (Frames, Frame Time), or None."""
+    pos, after_motion = 0, -1
+    while pos < len(text):
+        nl = text.find("\n", pos)
+        if nl < 0:
+            if not eof:
+                return None
+            nl = len(text) - 1
+        line = text[pos:nl + 1].strip()
+        pos = nl + 1
+        if after_motion < 0:
+            if line.upper() == "MOTION":
+                after_motion = 0
+        elif line:
+            after_motion += 1
+            if after_motion == 2:
+                return pos
+    return None
+
+
+class _Tokens:
+    def __init__(self, text: str, source: str):
+        self.source = source
+        self.lines = text.split("\n")
+        self.toks = [
+            (t, no)
+            for no, line in enumerate(self.lines, 1)
+            for t in line.replace("{", " { ").replace("}", " } ").split()
+        ]
+        self.i = 0
+
+    def error(self, msg: str, line: int | None) -> BVHError:
+        return BVHError(msg, source=self.source, line=line)
+
+    def peek(self) -> tuple[str | None, int]:
+        if self.i < len(self.toks):
+            return self.toks[self.i]
+        return None, len(self.lines)
+
+    def take(self, expected: str) -> tuple[str, int]:
+        tok, line = self.peek()
+        if tok is None:
+            raise self.error(f"unexpected end of file, expected {expected} (hierarchy truncated?)", line)
+        self.i += 1
+        return tok, line
+
+    def expect(self, word: str) -> int:
+        tok, line = self.take(f"'{word}'")
+        if tok.upper() != word.upper():
+            raise self.error(f"expected '{word}', found '{tok}'", line)
+        return line
+
+    def number(self, what: str) -> float:
+        tok, line = self.take(what)
+        try:
+            v = float(tok)
+        except ValueError:
+            raise self.error(f"expected a number for {what}, found '{tok}'", line) from None
+        if not np.isfinite(v):
+            raise self.error(f"{what} is not finite: '{tok}'", line)
+        return v
+
+    def rest_of_line(self, line: int) -> list[str]:
+        out = []
+        while self.i < len(self.toks) and self.toks[self.i][1] == line and self.toks[self.i][0] != "{":
+            out.append(self.toks[self.i][0])
+            self.i += 1
+        return out
+
+
+def _parse_header(text: str, source: str) -> tuple[BVHHeader, int]:
+    """-> header and the 1-based line number of the first data row."""
+    t = _Tokens(text, source)
+    t.expect("HIERARCHY")
+    joints: list[Joint] = []
+    while True:
+        tok, line = t.peek()
+        if tok is None:
+            raise t.error("unexpected end of file, expected ROOT or MOTION", line)
+        if tok.upper() == "MOTION":
+            break
+        if tok.upper() != "ROOT":
+            raise t.error(f"unknown keyword '{tok}', expected ROOT or MOTION", line)
+        t.i += 1
+        _parse_joint(t, line, -1, joints)
+    if not joints:
+        raise t.error("no ROOT joint in HIERARCHY", line)
+    motion_line = t.take("MOTION")[1]
+    if t.rest_of_line(motion_line):
+        raise t.error("unexpected text after MOTION", motion_line)
+
+    frames = frame_time = None
+    lines = t.lines
+    no = motion_line  # index of the line after MOTION, 0-based
+    for _ in range(2):
+        while no < len(lines) and not lines[no].strip():
+            no += 1
+        if no >= len(lines):
+            break
+        line = lines[no].rstrip("\r")
+        if m := _FRAME_TIME.match(line):
+            frame_time = _header_number(m.group(1), float, "Frame Time", source, no + 1)
+        elif m := _FRAMES.match(line):
+            frames = _header_number(m.group(1), int, "Frames", source, no + 1)
+        else:
+            want = "Frames:" if frames is None else "Frame Time:"
+            raise BVHError(f"expected '{want}', found '{line.strip()[:40]}'", source=source, line=no + 1)
+        no += 1
+    if frames is None:
+        raise BVHError("missing 'Frames:' after MOTION", source=source, line=no)
+    if frame_time is None:
+        raise BVHError("missing 'Frame Time:' after MOTION", source=source, line=no)
+    if frames < 0:
+        raise BVHError(f"Frames: must not be negative, got {frames}", source=source, line=motion_line + 1)
+    if not (frame_time > 0 and np.isfinite(frame_time)):
+        raise BVHError(f"Frame Time: must be positive, got {frame_time}", source=source, line=no)
+    n_channels = sum(len(j.channels) for j in joints)
+    if n_channels == 0:
+        raise BVHError("the hierarchy declares no channels", source=source, line=motion_line)
+    return BVHHeader(joints, frame_time, frames, n_channels), no + 1
+
+
+def _header_number(tok: str, kind, what: str, source: str, line: int):
+    try:
+        return kind(tok)
+    except ValueError:
+        raise BVHError(f"'{what}:' needs a number, found '{tok}'", source=source, line=line) from None
+
+
+def _parse_joint(t: _Tokens, line: int, parent: int, joints: list[Joint]) -> None:
+    name = " ".join(t.rest_of_line(line))
+    if not name:
+        raise t.error("joint without a name", line)
+    if any(j.name == name for j in joints):
+        raise t.error(f"duplicate joint name '{name}'", line)
+    t.expect("{")
+    index = len(joints)
+    first = sum(len(j.channels) for j in joints)
+    joint = Joint(name, parent, np.zeros(3), [], None, first)
+    joints.append(joint)
+    seen_offset = False
+    while True:
+        tok, tline = t.take(f"'}}' closing joint '{name}'")
+        key = tok.upper()
+        if key == "}":
+            break
+        if key == "OFFSET":
+            joint.offset = np.array([t.number(f"OFFSET {a}") for a in "xyz"])
+            seen_offset = True
+        elif key == "CHANNELS":
+            if joint.channels:
+                raise t.error(f"second CHANNELS line in joint '{name}'", tline)
+            if index != len(joints) - 1:
+                raise t.error(f"CHANNELS of joint '{name}' must come before its child joints", tline)
+            joint.channels = _parse_channels(t, name)
+        elif key in ("JOINT", "ROOT"):
+            if key == "ROOT":
+                raise t.error("ROOT inside a joint (use JOINT)", tline)
+            _parse_joint(t, tline, index, joints)
+        elif key in ("END", "ENDSITE"):
+            if key == "END":
+                t.expect("Site")
+            if joint.end_site is not None:
+                raise t.error(f"joint '{name}' has a second End Site", tline)
+            t.expect("{")
+            t.expect("OFFSET")
+            joint.end_site = np.array([t.number(f"End Site OFFSET {a}") for a in "xyz"])
+            t.expect("}")
+        else:
+            raise t.error(f"unknown keyword '{tok}' in joint '{name}'", tline)
+    if not seen_offset:
+        raise t.error(f"joint '{name}' has no OFFSET", line)
+
+
+def _parse_channels(t: _Tokens, name: str) -> list[str]:
+    tok, line = t.take("channel count")
+    try:
+        n = int(tok)
+    except ValueError:
+        raise t.error(f"CHANNELS needs a count, found '{tok}'", line) from None
+    if not 0 <= n <= 6:
+        raise t.error(f"CHANNELS count must be 0..6, got {n}", line)
+    channels = []
+    for _ in range(n):
+        tok, cline = t.take(f"{n} channel names")
+        if cline != line or tok in ("{", "}"):
+            raise t.error(f"CHANNELS declares {n} channels but lists {len(channels)}", line)
+        canon = _CHANNELS.get(tok.upper())
+        if canon is None:
+            raise t.error(f"unknown channel '{tok}' in joint '{name}' (declared {n} channels)", cline)
+        if canon in channels:
+            raise t.error(f"channel '{tok}' repeated in joint '{name}'", cline)
+        channels.append(canon)
+    return channels
+
+
+def _parse_rows(body: bytes, header: BVHHeader, first_line: int, source: str) -> np.ndarray:
+    """Parse and validate the data rows; `first_line` is the line number of body's first line.
+
+    np.loadtxt's C parser checks that every row has the same width while it parses; any failure
+    (or a wrong width, or a non-finite value) sends us to `_diagnose` for the exact line."""
+    c = header.n_channels
+    data = np.zeros((0, c))
+    if body.strip():
+        try:
+            data = np.loadtxt(io.BytesIO(body), dtype=np.float64, comments=None, ndmin=2)
+        except ValueError:
+            _diagnose(body, c, first_line, source)
+        if data.shape[1] != c or not np.isfinite(data).all():
+            _diagnose(body, c, first_line, source)
+    n = data.shape[0]
+    if n < header.n_frames:
+        last = first_line + body.rstrip().count(b"\n")
+        raise BVHError(f"'Frames:' declares {header.n_frames} frames but the file has {n} (file truncated?)",
+                       source=source, line=last)
+    if n > header.n_frames:
+        warnings.warn(f"{source}: 'Frames:' declares {header.n_frames} frames but the file has {n}; "
+                      "keeping all rows", BVHWarning, stacklevel=3)
+    return data
+
+
+_NUMBER = re.compile(rb"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+
+
+def _diagnose(body: bytes, c: int, first_line: int, source: str) -> None:
+    """Slow path, run only after the fast parse failed: raise for the first bad row or value."""
+    rows = [(no, line.split()) for no, line in enumerate(body.split(b"\n"), first_line) if line.strip()]
+    for k, (no, toks) in enumerate(rows):
+        if len(toks) != c:
+            if k == len(rows) - 1 and len(toks) < c:
+                raise BVHError(f"last frame is incomplete: {len(toks)} of {c} values (file truncated?)",
+                               source=source, line=no)
+            raise BVHError(f"expected {c} values per frame, found {len(toks)}", source=source, line=no)
+        for i, tok in enumerate(toks):
+            if not _NUMBER.match(tok):
+                shown = tok[:40].decode("utf-8", errors="replace")
+                if shown.lower().lstrip("+-") in ("nan", "inf", "infinity"):
+                    raise BVHError(f"value '{shown}' in channel {i} is not finite", source=source, line=no)
+                raise BVHError(f"non-numeric value '{shown}' in channel {i}", source=source, line=no)
+    raise BVHError("MOTION data could not be parsed", source=source, line=first_line)
+
+
+# ---------------------------------------------------------------- writing
+
+
+def format_bvh(motion: Motion) -> str:
+    return "".join(_bvh_chunks(motion))
+
+
+def write_bvh(motion: Motion, path: str | Path) -> None:
+    with open(path, "w", encoding="utf-8", newline="\n") as f:
+        for chunk in _bvh_chunks(motion):
+            f.write(chunk)
+
+
+def _bvh_chunks(motion: Motion, rows_per_chunk: int = 2048):
+    """Hierarchy in depth-first order (children by index), then the rows with their columns
+    in that same order, so a joint list that is not depth-first still writes a valid file."""
+    joints = motion.joints
+    if motion.data.ndim != 2 or motion.data.shape[1] != sum(len(j.channels) for j in joints):
+        raise ValueError("motion.data columns do not match the joints' channels")
+    lines = ["HIERARCHY"]
+    order: list[int] = []
+
+    def emit(i: int, depth: int) -> None:
+        j, pad = joints[i], "\t" * depth
+        order.append(i)
+        lines.append(f"{pad}{'ROOT' if j.parent < 0 else 'JOINT'} {j.name}")
+        lines.append(f"{pad}{{")
+        lines.append(f"{pad}\tOFFSET {_vec(j.offset)}")
+        if j.channels or j.parent < 0:
+            lines.append(f"{pad}\tCHANNELS {len(j.channels)} {' '.join(j.channels)}".rstrip())
+        for k in motion.children(i):
+            emit(k, depth + 1)
+        if j.end_site is not None:
+            lines.extend([f"{pad}\tEnd Site", f"{pad}\t{{", f"{pad}\t\tOFFSET {_vec(j.end_site)}", f"{pad}\t}}"])
+        lines.append(f"{pad}}}")
+
+    for i, j in enumerate(joints):
+        if j.parent < 0:
+            emit(i, 0)
+    lines += ["MOTION", f"Frames: {motion.n_frames}", f"Frame Time: {motion.frame_time:.10g}", ""]
+    yield "\n".join(lines)
+
+    cols = [c for i in order for c in motion.joint_columns(i)]
+    data = motion.data[:, cols] if cols != list(range(motion.n_channels)) else motion.data
+    row_fmt = " ".join([_NUM] * data.shape[1]) + "\n"
+    for s in range(0, data.shape[0], rows_per_chunk):
+        yield "".join([row_fmt % tuple(r) for r in data[s:s + rows_per_chunk].tolist()])
+
+
+def _vec(v: np.ndarray) -> str:
+    return " ".join(_NUM % float(x) for x in v)
