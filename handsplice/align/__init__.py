@@ -1,0 +1,1 @@
+"""Time alignment of a hand clip to a body clip: banded DTW kernels, search bands, warps."""
