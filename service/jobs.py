@@ -1,0 +1,88 @@
+"""Job lifecycle operations shared by the API, the workers and the cleanup: where blobs live, how
+a job is enqueued, cancelled and purged."""
+
+from __future__ import annotations
+
+import logging
+
+import redis
+from rq import Callback, Queue, Retry
+from rq.command import send_stop_job_command
+from rq.exceptions import InvalidJobOperation, NoSuchJobError
+from rq.job import Job as RQJob
+from rq.job import JobStatus as RQStatus
+
+from api_schema.jobs import ACTIVE_STATES
+from service.records import JobRecord, Records
+from service.settings import Settings
+from service.storage import BlobStore
+
+log = logging.getLogger("handsplice.jobs")
+
+BODY_KEY = "{id}/input/body.bvh"
+HAND_KEY = "{id}/input/hand.bvh"
+RESULT_KEY = "{id}/output/result.bvh"
+ALIGNMENT_KEY = "{id}/output/alignment.json"
+REPORT_KEY = "{id}/output/report/{name}"
+
+TASK = "worker.tasks.run_splice"
+ON_FAILURE = "worker.tasks.on_failure"
+
+
+def records_for(settings: Settings, conn: redis.Redis) -> Records:
+    return Records(conn, settings.queue, settings.retention_s)
+
+
+def queue_for(settings: Settings, conn: redis.Redis) -> Queue:
+    return Queue(settings.queue, connection=conn)
+
+
+def enqueue(settings: Settings, conn: redis.Redis, records: Records, rec: JobRecord) -> None:
+    """Record the job, then put its id (never its data) on the queue."""
+    records.create(rec)
+    retry = Retry(max=settings.retries, interval=settings.retry_backoff_s) if settings.retries else None
+    queue_for(settings, conn).enqueue(
+        TASK, rec.id, job_id=rec.id, job_timeout=settings.job_timeout_s, retry=retry,
+        result_ttl=settings.retention_s, failure_ttl=settings.retention_s,
+        on_failure=Callback(ON_FAILURE), description=f"splice {rec.hand.filename} onto {rec.body.filename}")
+
+
+def live_progress(conn: redis.Redis, job_id: str) -> tuple[str | None, float | None]:
+    """Stage and progress the worker last wrote into the RQ job's meta."""
+    try:
+        meta = RQJob.fetch(job_id, connection=conn).get_meta(refresh=False)
+    except NoSuchJobError:
+        return None, None
+    return meta.get("stage"), meta.get("progress")
+
+
+def _stop_rq_job(conn: redis.Redis, job_id: str) -> None:
+    try:
+        job = RQJob.fetch(job_id, connection=conn)
+        status = job.get_status()
+        if status == RQStatus.STARTED:
+            send_stop_job_command(conn, job_id)  # the worker kills the work horse
+        elif status in (RQStatus.QUEUED, RQStatus.SCHEDULED, RQStatus.DEFERRED):
+            job.cancel()
+    except (NoSuchJobError, InvalidJobOperation) as e:
+        log.info("job %s: nothing to stop in RQ (%s)", job_id, e)
+
+
+def cancel(settings: Settings, conn: redis.Redis, records: Records, store: BlobStore, job_id: str) -> JobRecord | None:
+    """Cancel a queued or running job and delete its files. None if it was not active."""
+    rec = records.transition(job_id, "canceled", ACTIVE_STATES)
+    if rec is None:
+        return None
+    _stop_rq_job(conn, job_id)
+    store.delete_job(job_id)
+    return rec
+
+
+def purge(conn: redis.Redis, records: Records, store: BlobStore, job_id: str) -> None:
+    """Forget a job entirely: files, record and RQ's job."""
+    store.delete_job(job_id)
+    records.delete(job_id)
+    try:
+        RQJob.fetch(job_id, connection=conn).delete()
+    except NoSuchJobError:
+        pass
