@@ -1,0 +1,309 @@
+"""Routes of API v1. Thin: parse, check, hand over to jobs/records/storage, present."""
+
+from __future__ import annotations
+
+import hmac
+import json
+import re
+import uuid
+from typing import Annotated, Any
+
+import redis
+from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse, StreamingResponse
+from pydantic import ValidationError
+from rq import Worker
+
+from api_schema.constraints import Constraints
+from api_schema.jobs import ErrorBody, Health, Job, JobLinks, JobList, JobListLinks, JobState, Report, ReportPlot
+from api_schema.options import SpliceOptions
+from handsplice.errors import ConstraintError, HandspliceError, OptionsError
+from service import jobs
+from service.errors import ApiError, pydantic_details, summarize
+from service.records import JobRecord
+from service.storage import iter_blob
+from service.uploads import receive
+
+ERRORS = {code: {"model": ErrorBody} for code in (400, 401, 404, 409, 413, 415, 422, 503)}
+
+
+class Ctx:
+    """What the handlers need, built once per app (see app.lifespan)."""
+
+    def __init__(self, settings, conn: redis.Redis, store):
+        self.settings, self.conn, self.store = settings, conn, store
+        self.records = jobs.records_for(settings, conn)
+
+
+def ctx(request: Request) -> Ctx:
+    return request.app.state.ctx
+
+
+def authorize(request: Request) -> None:
+    token = request.app.state.ctx.settings.api_token
+    if not token:
+        return
+    given = request.headers.get("authorization", "")
+    scheme, _, value = given.partition(" ")
+    if scheme.lower() != "bearer" or not hmac.compare_digest(value.strip().encode(), token.encode()):
+        raise ApiError(401, "unauthorized", "missing or wrong API token: send Authorization: Bearer <token>",
+                       headers={"WWW-Authenticate": "Bearer"})
+
+
+C = Annotated[Ctx, Depends(ctx)]
+v1 = APIRouter(prefix="/v1", dependencies=[Depends(authorize)], responses={401: {"model": ErrorBody}})
+probes = APIRouter()
+
+
+# ---------------------------------------------------------------- presenting
+
+def links(job_id: str) -> JobLinks:
+    base = f"/v1/jobs/{job_id}"
+    return JobLinks(self=base, result=f"{base}/result", alignment=f"{base}/alignment", report=f"{base}/report")
+
+
+def present(c: Ctx, rec: JobRecord) -> Job:
+    stage, progress = None, None
+    if rec.status == "running":
+        stage, progress = jobs.live_progress(c.conn, rec.id)
+    elif rec.status == "succeeded":
+        progress = 1.0
+    return Job(id=rec.id, status=rec.status, stage=stage, progress=progress, created_at=rec.created_at,
+               started_at=rec.started_at, finished_at=rec.finished_at, expires_at=c.records.expires_at(rec),
+               attempts=rec.attempts, error=rec.error, timings=rec.timings, body=rec.body, hand=rec.hand,
+               result_filename=rec.result_filename, metadata=rec.metadata, options=rec.options,
+               constraints=rec.constraints, links=links(rec.id))
+
+
+def result_filename(body_filename: str) -> str:
+    stem = body_filename.rsplit(".", 1)[0] if "." in body_filename else body_filename
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", stem).strip("._") or "body"
+    return f"{stem}_spliced.bvh"
+
+
+# ---------------------------------------------------------------- submitting
+
+def _json_part(upload, name: str, code: str) -> Any:
+    raw = upload.fields.get(name)
+    if raw is None or not raw.strip():
+        return None
+    try:
+        return json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ApiError(422, code, f"{name}: not valid JSON: {e}", part=name)
+
+
+def _model_part(upload, name: str, model, code: str) -> dict | None:
+    value = _json_part(upload, name, code)
+    if value is None:
+        return None
+    try:
+        return model.model_validate(value).model_dump(mode="json", exclude_unset=True)
+    except ValidationError as e:
+        errors = e.errors()
+        raise ApiError(422, code, f"{name}: {summarize(errors)}", part=name, details=pydantic_details(errors))
+
+
+def _metadata(upload, settings) -> dict:
+    raw = upload.fields.get("metadata")
+    value = _json_part(upload, "metadata", "metadata_invalid")
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ApiError(422, "metadata_invalid", "metadata: must be a JSON object, e.g. {\"asset\": \"chr_hero\"}",
+                       part="metadata")
+    if len(raw) > settings.max_metadata_bytes:
+        raise ApiError(422, "metadata_invalid", f"metadata: {len(raw)} bytes, more than the "
+                       f"{settings.max_metadata_bytes} allowed", part="metadata")
+    return value
+
+
+def _bad_input(e: HandspliceError, labels: dict[str, str]) -> ApiError:
+    """A pipeline error, in the caller's terms: part names and file names, not our paths."""
+    text, part = str(e), None
+    for path, (label, name) in labels.items():
+        if path in text:
+            text, part = text.replace(path, label), part or name
+    if part is None:
+        part = "constraints" if isinstance(e, ConstraintError) else "options" if isinstance(e, OptionsError) else None
+    return ApiError(422, e.code, text, part=part)
+
+
+def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metadata) -> JobRecord:
+    from handsplice.pipeline import check_inputs
+
+    body_key, hand_key = jobs.BODY_KEY.format(id=job_id), jobs.HAND_KEY.format(id=job_id)
+    body, hand = upload.files["body"], upload.files["hand"]
+    with c.store.local_path(body_key) as bp, c.store.local_path(hand_key) as hp:
+        labels = {str(bp): (f"body '{body.filename}'", "body"), str(hp): (f"hand '{hand.filename}'", "hand")}
+        try:
+            check_inputs(bp, hp, constraints, options)
+        except HandspliceError as e:
+            raise _bad_input(e, labels)
+    rec = JobRecord(id=job_id, body=body, hand=hand, result_filename=result_filename(body.filename),
+                    metadata=metadata, options=options, constraints=constraints)
+    jobs.enqueue(c.settings, c.conn, c.records, rec)
+    return rec
+
+
+MULTIPART_DOC = {
+    "requestBody": {"required": True, "content": {"multipart/form-data": {
+        "schema": {"type": "object", "required": ["body", "hand"], "properties": {
+            "body": {"type": "string", "format": "binary", "description": "Full-body clip (BVH)."},
+            "hand": {"type": "string", "format": "binary", "description": "Hand clip (BVH): fingers, wrist, forearm."},
+            "constraints": {"type": "string", "description": "JSON, schema Constraints: frame pairs and regions.",
+                            "example": '{"pairs": [{"body_frame": 120, "hand_frame": 250}]}'},
+            "options": {"type": "string", "description": "JSON, schema SpliceOptions: side, wrist, joint map, bands, endpoints.",
+                        "example": '{"side": "right", "wrist": "blend"}'},
+            "metadata": {"type": "string", "description": "JSON object you own (asset id, shot, take), returned with the job.",
+                         "example": '{"asset": "chr_hero", "shot": "sh010", "take": 12}'},
+        }},
+        "encoding": {"constraints": {"contentType": "application/json"}, "options": {"contentType": "application/json"},
+                     "metadata": {"contentType": "application/json"}},
+    }}},
+}
+
+
+@v1.post("/jobs", status_code=202, response_model=Job, responses=ERRORS, openapi_extra=MULTIPART_DOC,
+         summary="Submit a body clip and a hand clip to splice")
+async def submit(request: Request, response: Response, c: C) -> Job:
+    """Checks at once what is cheap to check (sizes, BVH headers, joint roles, constraint ranges) and
+    answers 4xx with a `code` and a `message` naming the part; otherwise queues the job."""
+    job_id = uuid.uuid4().hex
+    keys = {"body": jobs.BODY_KEY.format(id=job_id), "hand": jobs.HAND_KEY.format(id=job_id)}
+    try:
+        upload = await receive(request, c.store, keys, c.settings)
+        constraints = _model_part(upload, "constraints", Constraints, "constraint_invalid")
+        options = _model_part(upload, "options", SpliceOptions, "options_invalid")
+        metadata = _metadata(upload, c.settings)
+        rec = await run_in_threadpool(_check_and_enqueue, c, job_id, upload, constraints, options, metadata)
+    except BaseException:
+        c.store.delete_job(job_id)
+        raise
+    response.headers["Location"] = f"/v1/jobs/{job_id}"
+    return present(c, rec)
+
+
+# ---------------------------------------------------------------- reading
+
+def _get(c: Ctx, job_id: str) -> JobRecord:
+    rec = c.records.get(job_id)
+    if rec is None:
+        raise ApiError(404, "job_not_found", f"no job {job_id!r} (never existed, deleted, or past retention)")
+    return rec
+
+
+@v1.get("/jobs", response_model=JobList, responses=ERRORS, summary="List jobs, newest first")
+def list_jobs(c: C, status: JobState | None = None, limit: Annotated[int, Query(ge=1, le=200)] = 50,
+              offset: Annotated[int, Query(ge=0)] = 0) -> JobList:
+    recs, total = c.records.list(status, offset, limit)
+
+    def page(o: int) -> str:
+        q = f"?limit={limit}&offset={o}" + (f"&status={status}" if status else "")
+        return f"/v1/jobs{q}"
+
+    return JobList(jobs=[present(c, r) for r in recs], total=total, limit=limit, offset=offset,
+                   links=JobListLinks(self=page(offset), next=page(offset + limit) if offset + limit < total else None,
+                                      prev=page(max(offset - limit, 0)) if offset > 0 else None))
+
+
+@v1.get("/jobs/{job_id}", response_model=Job, responses=ERRORS, summary="Status of a job")
+def get_job(job_id: str, c: C) -> Job:
+    return present(c, _get(c, job_id))
+
+
+@v1.delete("/jobs/{job_id}", response_model=Job, responses={**ERRORS, 204: {"description": "Finished job deleted."}},
+           summary="Cancel a queued or running job, or delete a finished one")
+def delete_job(job_id: str, c: C):
+    """Queued or running: the job is canceled (a running one is stopped), its files are deleted, and
+    the answer is the job, now `canceled` (its record stays until retention ends). Already finished:
+    files and record are deleted, 204."""
+    rec = _get(c, job_id)
+    canceled = jobs.cancel(c.settings, c.conn, c.records, c.store, job_id) if rec.status in ("queued", "running") else None
+    if canceled is not None:
+        return present(c, canceled)
+    jobs.purge(c.conn, c.records, c.store, job_id)
+    return Response(status_code=204)
+
+
+def _finished(c: Ctx, job_id: str) -> JobRecord:
+    rec = _get(c, job_id)
+    if rec.status != "succeeded":
+        why = {"failed": f"it failed ({rec.error.code}: {rec.error.message})" if rec.error else "it failed",
+               "canceled": "it was canceled"}.get(rec.status, f"it is {rec.status}")
+        raise ApiError(409, "job_not_succeeded", f"job {job_id} has no result: {why}", job_status=rec.status)
+    return rec
+
+
+def _download(c: Ctx, key: str, media_type: str, filename: str | None, job_id: str) -> StreamingResponse:
+    try:
+        size = c.store.size(key)
+    except FileNotFoundError:
+        raise ApiError(410, "result_missing", f"job {job_id}: the result file is gone from storage")
+    headers = {"Content-Length": str(size)}
+    if filename:
+        headers["Content-Disposition"] = f'attachment; filename="{filename}"'
+    return StreamingResponse(iter_blob(c.store, key), media_type=media_type, headers=headers)
+
+
+FILE = {"description": "The file.", "content": {"application/octet-stream": {}}}
+
+
+@v1.get("/jobs/{job_id}/result", responses={**ERRORS, 200: FILE}, response_class=StreamingResponse,
+        summary="Download the spliced BVH")
+def get_result(job_id: str, c: C):
+    rec = _finished(c, job_id)
+    return _download(c, jobs.RESULT_KEY.format(id=job_id), "application/octet-stream", rec.result_filename, job_id)
+
+
+@v1.get("/jobs/{job_id}/alignment", responses={**ERRORS, 200: {"description": "Alignment JSON (as the CLI's --alignment).",
+        "content": {"application/json": {}}}}, response_class=StreamingResponse, summary="Download the alignment")
+def get_alignment(job_id: str, c: C):
+    rec = _finished(c, job_id)
+    name = rec.result_filename.removesuffix("_spliced.bvh") + "_alignment.json"
+    return _download(c, jobs.ALIGNMENT_KEY.format(id=job_id), "application/json", name, job_id)
+
+
+@v1.get("/jobs/{job_id}/report", response_model=Report, responses=ERRORS, summary="Costs, timings and plot links")
+def get_report(job_id: str, c: C) -> Report:
+    rec = _finished(c, job_id)
+    return Report(job_id=job_id, costs=rec.costs, timings=rec.timings,
+                  plots=[ReportPlot(name=n, url=f"/v1/jobs/{job_id}/report/{n}") for n in rec.report_files])
+
+
+@v1.get("/jobs/{job_id}/report/{name}", responses={**ERRORS, 200: {"description": "PNG plot.", "content": {"image/png": {}}}},
+        response_class=StreamingResponse, summary="One plot of the report (PNG)")
+def get_plot(job_id: str, name: str, c: C):
+    rec = _finished(c, job_id)
+    if name not in rec.report_files:
+        raise ApiError(404, "plot_not_found", f"job {job_id} has no plot {name!r}; it has {', '.join(rec.report_files)}")
+    return _download(c, jobs.REPORT_KEY.format(id=job_id, name=name), "image/png", None, job_id)
+
+
+# ---------------------------------------------------------------- probes
+
+@probes.get("/healthz", response_model=Health, summary="The API process is up")
+def healthz() -> Health:
+    return Health(status="ok")
+
+
+@probes.get("/readyz", response_model=Health, responses={503: {"model": Health}},
+            summary="Redis and storage reachable, and at least one worker listening")
+def readyz(c: C):
+    checks, workers = {}, None
+    try:
+        c.conn.ping()
+        checks["redis"] = "ok"
+        workers = Worker.count(connection=c.conn, queue=jobs.queue_for(c.settings, c.conn))
+        checks["workers"] = "ok" if workers else "no worker is listening on the queue"
+    except redis.RedisError as e:
+        checks["redis"] = f"unreachable: {e}"
+    try:
+        c.store.check()
+        checks["storage"] = "ok"
+    except OSError as e:
+        checks["storage"] = f"not writable: {e}"
+    ok = all(v == "ok" for v in checks.values()) and "workers" in checks
+    body = Health(status="ok" if ok else "unavailable", checks=checks, workers=workers)
+    return JSONResponse(body.model_dump(), status_code=200 if ok else 503)
