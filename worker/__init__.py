@@ -1,0 +1,1 @@
+"""RQ workers: they run the handsplice pipeline on queued jobs."""

@@ -1,0 +1,19 @@
+"""`python -m worker [-n N] [--burst] [--check]` (the same as `handsplice worker`)."""
+
+import argparse
+import sys
+
+from worker.main import healthcheck, run
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m worker", description="Run handsplice RQ workers on REDIS_URL.")
+    ap.add_argument("-n", type=int, default=1, help="worker processes (default 1)")
+    ap.add_argument("--burst", action="store_true", help="exit when the queue is empty")
+    ap.add_argument("--check", action="store_true", help="health check: exit 0 if a worker of this host is alive")
+    args = ap.parse_args(argv)
+    return healthcheck() if args.check else run(args.n, args.burst)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

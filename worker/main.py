@@ -1,0 +1,108 @@
+"""Start RQ workers: `handsplice worker [--burst] [-n N]`, or `python -m worker`.
+
+The numba kernels are compiled (or loaded from the cache) once, in the parent, before any fork:
+RQ's Worker forks a work horse per job, and the horses inherit the compiled code, so no job pays
+for compilation. With -n N, N worker processes are forked from that warm parent."""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import signal
+import socket
+import sys
+import time
+
+import redis
+from rq import Worker
+
+from service.settings import get_settings
+
+
+def connect(url: str) -> redis.Redis:
+    return redis.Redis.from_url(url)
+
+
+def warm_up() -> float:
+    from handsplice.align.dtw import warm_up as dtw_warm_up
+
+    t0 = time.perf_counter()
+    dtw_warm_up()
+    import handsplice.pipeline  # noqa: F401  (import cost paid once, before forking)
+    import handsplice.report  # noqa: F401
+    return time.perf_counter() - t0
+
+
+def _work(burst: bool) -> bool:
+    from worker.tasks import on_horse_killed
+
+    settings = get_settings()
+    conn = connect(settings.redis_url)
+    w = Worker([settings.queue], connection=conn, work_horse_killed_handler=on_horse_killed)
+    return w.work(burst=burst, with_scheduler=True, logging_level=settings.log_level.upper())
+
+
+def _child(burst: bool) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _work(burst)
+
+
+def run(n: int = 1, burst: bool = False) -> int:
+    """Run n workers on REDIS_URL until stopped (or, with burst, until the queue is empty)."""
+    settings = get_settings()
+    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if not settings.redis_url:
+        print("handsplice worker: REDIS_URL is not set. Point it at the Redis the API uses, "
+              "e.g. REDIS_URL=redis://host:6379/0 (`handsplice serve` starts its own workers).", file=sys.stderr)
+        return 2
+    try:
+        connect(settings.redis_url).ping()
+    except redis.RedisError as e:
+        print(f"handsplice worker: cannot reach Redis at {settings.redis_url}: {e}", file=sys.stderr)
+        return 1
+    seconds = warm_up()
+    print(f"handsplice worker: {n} worker(s) on queue '{settings.queue}' at {settings.redis_url}, "
+          f"data in {settings.data_dir} (numba ready in {seconds:.1f} s)", flush=True)
+    if n <= 1:
+        _work(burst)
+        return 0
+    ctx = mp.get_context("fork")
+    procs = [ctx.Process(target=_child, args=(burst,), name=f"handsplice-worker-{i}") for i in range(n)]
+    for p in procs:
+        p.start()
+
+    stops = 0
+
+    def forward(signum, frame):
+        # First signal: warm shutdown (finish the current job); second: cold (RQ kills the horse).
+        nonlocal stops
+        stops += 1
+        for p in procs:
+            if p.is_alive():
+                os.kill(p.pid, signal.SIGTERM if stops > 1 else signum)
+
+    signal.signal(signal.SIGINT, forward)
+    signal.signal(signal.SIGTERM, forward)
+    for p in procs:
+        p.join()
+    return max((p.exitcode or 0) for p in procs) if not stops else 0
+
+
+def healthcheck() -> int:
+    """0 if a worker of this host is registered with a fresh heartbeat (Docker HEALTHCHECK)."""
+    settings = get_settings()
+    try:
+        conn = connect(settings.redis_url)
+        host = socket.gethostname()
+        alive = [w for w in Worker.all(connection=conn)
+                 if w.hostname == host and w.last_heartbeat is not None]
+    except (redis.RedisError, TypeError) as e:
+        print(f"unhealthy: {e}", file=sys.stderr)
+        return 1
+    if not alive:
+        print(f"unhealthy: no worker registered for host {host}", file=sys.stderr)
+        return 1
+    print(f"ok: {len(alive)} worker(s)")
+    return 0
