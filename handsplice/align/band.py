@@ -218,7 +218,8 @@ def _conflict(a: str, ra: int, col_a: int, ka: int, b: str, rb: int, col_b: int,
         who, needs, band = (b, need_b, need_a) if ka == _BAND else (a, need_a, need_b)
         return f"{who} leaves no feasible path inside the search band: it needs {needs}, but the band allows only {band}"
     if ka == kb:
-        return f"{a} cannot be satisfied: it needs {need_a} but {need_b}"
+        return (f"{a} cannot be satisfied: it needs {need_a} but {need_b} (a region's first and last body "
+                f"rows are pinned to its corner hand columns, so the rows between must cover the hand range)")
     if ra < rb:
         return (f"{a} and {b} cross: {b} puts the later body row {rb} at hand column <= {col_b}, but {a} "
                 f"puts body row {ra} at hand column >= {col_a}; a monotone alignment cannot honour both")

@@ -79,43 +79,44 @@ def unpack_band(packed: np.ndarray, lo: np.ndarray, hi: np.ndarray, m: int, fill
 @njit(cache=True, nogil=True)
 def _row_cost(x, yt, i, jlo, jhi, metric, out):
     """out[k] = cost(x[i], y[jlo + k]); y is given transposed (d, m) so the loops over k are
-    contiguous and vectorise."""
+    contiguous and vectorise. (Zero-based slices matter: with jlo + k indices numba's
+    negative-index handling stays in the loop and makes it 2-3x slower.)"""
     w = jhi - jlo
     d = x.shape[1]
     if metric == 3:  # quat_angle
         xv = x[i, 0]
-        yr = yt[0]
+        yr = yt[0, jlo:jhi]
         for k in range(w):
-            out[k] = xv * yr[jlo + k]
+            out[k] = xv * yr[k]
         for t in range(1, d):
             xv = x[i, t]
-            yr = yt[t]
+            yr = yt[t, jlo:jhi]
             for k in range(w):
-                out[k] += xv * yr[jlo + k]
+                out[k] += xv * yr[k]
         for k in range(w):
             a = abs(out[k])
             out[k] = 2.0 * np.arccos(a if a < 1.0 else 1.0)
     elif metric == 2:  # l1
         xv = x[i, 0]
-        yr = yt[0]
+        yr = yt[0, jlo:jhi]
         for k in range(w):
-            out[k] = abs(xv - yr[jlo + k])
+            out[k] = abs(xv - yr[k])
         for t in range(1, d):
             xv = x[i, t]
-            yr = yt[t]
+            yr = yt[t, jlo:jhi]
             for k in range(w):
-                out[k] += abs(xv - yr[jlo + k])
+                out[k] += abs(xv - yr[k])
     else:  # sqeuclidean, euclidean
         xv = x[i, 0]
-        yr = yt[0]
+        yr = yt[0, jlo:jhi]
         for k in range(w):
-            e = xv - yr[jlo + k]
+            e = xv - yr[k]
             out[k] = e * e
         for t in range(1, d):
             xv = x[i, t]
-            yr = yt[t]
+            yr = yt[t, jlo:jhi]
             for k in range(w):
-                e = xv - yr[jlo + k]
+                e = xv - yr[k]
                 out[k] += e * e
         if metric == 1:
             for k in range(w):
@@ -162,16 +163,18 @@ def _dp_row(D, offs, lo, hi, i, crow, open_begin):
     for j in range(rl, min(a, rh)):
         left = crow[j - rl] + _edge_cell(D, po, pl, ph, j, left)
         D[o + j - rl] = left
-    up0 = po - pl
-    cur0 = o - rl
-    for j in range(a, b):
-        u = D[up0 + j]
-        g = D[up0 + j - 1]
-        best = u if u < g else g
-        if left < best:
-            best = left
-        left = crow[j - rl] + best
-        D[cur0 + j] = left
+    if b > a:  # the hot loop; zero-based slices keep index fix-ups out of it
+        prev = D[po + a - 1 - pl:po + b - pl]  # row i-1, columns a-1 .. b-1
+        cur = D[o + a - rl:o + b - rl]
+        c = crow[a - rl:b - rl]
+        for k in range(b - a):
+            u = prev[k + 1]
+            g = prev[k]
+            best = u if u < g else g
+            if left < best:
+                best = left
+            left = c[k] + best
+            cur[k] = left
     for j in range(max(a, b), rh):
         left = crow[j - rl] + _edge_cell(D, po, pl, ph, j, left)
         D[o + j - rl] = left
