@@ -103,29 +103,30 @@ def _header_end(text: str, eof: bool) -> int | None:
 
 
 class _Tokens:
+    """Tokens with their line numbers, split lazily so that a file missing MOTION fails at the
+    first bad token instead of tokenising 100 MB of rows."""
+
     def __init__(self, text: str, source: str):
         self.source = source
         self.lines = text.split("\n")
-        self.toks = [
-            (t, no)
-            for no, line in enumerate(self.lines, 1)
-            for t in line.replace("{", " { ").replace("}", " } ").split()
-        ]
-        self.i = 0
+        self._next_line = 0
+        self._buf: list[tuple[str, int]] = []  # the rest of the current line's tokens
 
     def error(self, msg: str, line: int | None) -> BVHError:
         return BVHError(msg, source=self.source, line=line)
 
     def peek(self) -> tuple[str | None, int]:
-        if self.i < len(self.toks):
-            return self.toks[self.i]
-        return None, len(self.lines)
+        while not self._buf and self._next_line < len(self.lines):
+            line = self.lines[self._next_line]
+            self._next_line += 1
+            self._buf = [(t, self._next_line) for t in line.replace("{", " { ").replace("}", " } ").split()]
+        return self._buf[0] if self._buf else (None, len(self.lines))
 
     def take(self, expected: str) -> tuple[str, int]:
         tok, line = self.peek()
         if tok is None:
             raise self.error(f"unexpected end of file, expected {expected} (hierarchy truncated?)", line)
-        self.i += 1
+        self._buf.pop(0)
         return tok, line
 
     def expect(self, word: str) -> int:
@@ -146,9 +147,8 @@ class _Tokens:
 
     def rest_of_line(self, line: int) -> list[str]:
         out = []
-        while self.i < len(self.toks) and self.toks[self.i][1] == line and self.toks[self.i][0] != "{":
-            out.append(self.toks[self.i][0])
-            self.i += 1
+        while self._buf and self._buf[0][1] == line and self._buf[0][0] != "{":
+            out.append(self._buf.pop(0)[0])
         return out
 
 
@@ -165,7 +165,7 @@ def _parse_header(text: str, source: str) -> tuple[BVHHeader, int]:
             break
         if tok.upper() != "ROOT":
             raise t.error(f"unknown keyword '{tok}', expected ROOT or MOTION", line)
-        t.i += 1
+        t.take("ROOT")
         _parse_joint(t, line, -1, joints)
     if not joints:
         raise t.error("no ROOT joint in HIERARCHY", line)
@@ -308,19 +308,26 @@ _NUMBER = re.compile(rb"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 
 def _diagnose(body: bytes, c: int, first_line: int, source: str) -> None:
     """Slow path, run only after the fast parse failed: raise for the first bad row or value."""
-    rows = [(no, line.split()) for no, line in enumerate(body.split(b"\n"), first_line) if line.strip()]
-    for k, (no, toks) in enumerate(rows):
+    rows = [(no, line) for no, line in enumerate(body.split(b"\n"), first_line) if line.strip()]
+    for k, (no, line) in enumerate(rows):
+        toks = line.split()
         if len(toks) != c:
             if k == len(rows) - 1 and len(toks) < c:
                 raise BVHError(f"last frame is incomplete: {len(toks)} of {c} values (file truncated?)",
                                source=source, line=no)
             raise BVHError(f"expected {c} values per frame, found {len(toks)}", source=source, line=no)
+        try:
+            if np.isfinite(np.fromstring(line, dtype=np.float64, sep=" ")).sum() == c:
+                continue
+        except ValueError:
+            pass
         for i, tok in enumerate(toks):
             if not _NUMBER.match(tok):
                 shown = tok[:40].decode("utf-8", errors="replace")
                 if shown.lower().lstrip("+-") in ("nan", "inf", "infinity"):
                     raise BVHError(f"value '{shown}' in channel {i} is not finite", source=source, line=no)
                 raise BVHError(f"non-numeric value '{shown}' in channel {i}", source=source, line=no)
+        raise BVHError("MOTION row could not be parsed", source=source, line=no)
     raise BVHError("MOTION data could not be parsed", source=source, line=first_line)
 
 
