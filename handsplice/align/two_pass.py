@@ -1,0 +1,326 @@
+"""The two-pass alignment of Majkowska et al. (SCA 2006), on arm tracks of both clips.
+
+Pass 1 matches gesture phases: DTW over the signs (with dead zones) of the smoothed first and
+second derivatives of the four markers, which survive a change of amplitude. Pass 2 aligns within
+phases: DTW on the angle between the palms, in a narrow band around the pass-1 path. User
+constraints are part of both bands. The capture frame of the hand session is found first, by a
+coarse search and Procrustes refinement over the same pass-1 cost."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from handsplice.align import band as bands
+from handsplice.align.dtw import band_cost, dtw, dtw_cost
+from handsplice.align.features import (ArmTrack, dead_zone_signs, resample_track, rotated,
+                                       smoothed_derivatives)
+from handsplice.align.frames import procrustes_rotation
+from handsplice.align.warp import confident_fit, path_to_columns, smooth_monotone, through_knots
+
+
+@dataclass(frozen=True)
+class Settings:
+    search_fps: float = 15.0  # grid of the capture-frame search
+    coarse_fps: float = 30.0  # grid of pass 1
+    fine_fps: float = 60.0  # grid of pass 2 (capped by the clips' own rates)
+    smooth_s: float = 0.04  # Gaussian sigma of the derivative filter, seconds
+    dead_zone: float = 0.1  # derivative values under this fraction of their RMS have sign 0
+    soft_sign: float = 0.3  # pass-2 phases: tanh(derivative / (soft_sign * RMS))
+    palm_weight: float = 0.5  # share of the palm angle in the pass-2 cost
+    band_pass1: float | None = None  # half-width, fraction of the longer clip (None: automatic)
+    band_pass2_s: float = 0.25  # half-width around the pass-1 path, seconds
+    stiffness: float = 3e3  # warp fit: resistance to tempo change where matches are weak (at 60 Hz)
+    refine_iterations: int = 2
+    open_ends: bool = False
+
+
+@dataclass(frozen=True)
+class TimeConstraints:
+    """Constraints in seconds of each clip: pins (body_t, hand_lo_t, hand_hi_t) and regions
+    (body0_t, body1_t, hand0_t, hand1_t, tolerance_t), each with a label naming it."""
+
+    pins: list[tuple[float, float, float]] = field(default_factory=list)
+    pin_labels: list[str] = field(default_factory=list)
+    regions: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    region_labels: list[str] = field(default_factory=list)
+
+
+@dataclass
+class PassResult:
+    fps: float
+    distance: float
+    path: np.ndarray  # (K, 2) rows body grid, cols hand grid
+    lo: np.ndarray
+    hi: np.ndarray
+    n_rows: int
+    n_cols: int
+
+
+@dataclass
+class Alignment:
+    hand_time_for_body_frame: np.ndarray  # (n_body,) seconds into the hand clip; NaN where unmatched
+    capture_rotation: Rotation  # hand capture frame -> body torso frame
+    pass1: PassResult
+    pass2: PassResult
+    sides: list[str]
+
+
+def grid_size(n_frames: int, fps: float, rate: float) -> int:
+    return int(math.floor((n_frames - 1) / fps * rate + 1e-9)) + 1
+
+
+def _grid_band(n, m, c: TimeConstraints, rate, lo, hi, open_ends) -> tuple[np.ndarray, np.ndarray]:
+    """Intersect a band with the constraints expressed on a grid of `rate` samples per second."""
+    def row(t):
+        return int(min(max(round(t * rate), 0), n - 1))
+
+    def cols(t0, t1):
+        return int(min(max(math.floor(t0 * rate + 1e-9), 0), m - 1)), int(min(max(math.ceil(t1 * rate - 1e-9), 0), m - 1))
+
+    pins = [(row(b), *cols(h0, h1)) for b, h0, h1 in c.pins]
+    rects = []
+    for b0, b1, h0, h1, tol in c.regions:
+        rects.append((row(b0), row(b1), cols(h0, h0)[0], cols(h1, h1)[1], int(math.ceil(tol * rate - 1e-9))))
+    return bands.with_constraints(lo, hi, pins, rects, m=m, open_begin=open_ends, open_end=open_ends,
+                                  labels=list(c.pin_labels) + list(c.region_labels))
+
+
+def _sign_features(tracks: list[ArmTrack], fps: float, s: Settings, rotation: Rotation | None = None) -> np.ndarray:
+    """(F, D) ternary signs of the smoothed velocity and acceleration of every marker coordinate."""
+    columns = []
+    for track in tracks:
+        t = track if rotation is None else rotated(track, rotation)
+        x = t.markers.reshape(t.n_frames, -1)
+        v, a = smoothed_derivatives(x, fps, s.smooth_s)
+        columns += [dead_zone_signs(v, s.dead_zone), dead_zone_signs(a, s.dead_zone)]
+    return np.hstack(columns)
+
+
+def _common_markers(body: list[ArmTrack], hand: list[ArmTrack]) -> tuple[list[ArmTrack], list[ArmTrack]]:
+    """Drop the forearm marker from both clips when either lacks it."""
+    k = min(min(t.markers.shape[1] for t in body), min(t.markers.shape[1] for t in hand))
+
+    def cut(t):
+        return ArmTrack(t.side, t.fps, t.markers[:, :k], t.palm)
+    return [cut(t) for t in body], [cut(t) for t in hand]
+
+
+def _resampled(tracks: list[ArmTrack], n_frames: int, rate: float) -> list[ArmTrack]:
+    n = grid_size(n_frames, tracks[0].fps, rate)
+    return [resample_track(t, rate, 0.0, n) for t in tracks]
+
+
+def _pass1_band(n, m, s: Settings, c: TimeConstraints, rate) -> tuple[np.ndarray, np.ndarray]:
+    radius_fraction = s.band_pass1 if s.band_pass1 is not None else 0.3
+    radius = max(int(math.ceil(radius_fraction * max(n, m))), abs(n - m) + 2, 3)
+    lo, hi = bands.sakoe_chiba(n, m, radius)
+    return _grid_band(n, m, c, rate, lo, hi, s.open_ends)
+
+
+def _signs_dtw(body_f, hand_f, lo, hi, s: Settings):
+    return dtw(body_f, hand_f, lo, hi, metric="l1", open_begin=s.open_ends, open_end=s.open_ends)
+
+
+def _znorm(x: np.ndarray) -> np.ndarray:
+    return (x - x.mean(axis=0)) / (x.std(axis=0) + 1e-12)
+
+
+def _invariant_features(tracks: list[ArmTrack], rate: float, s: Settings) -> np.ndarray:
+    """Features no capture rotation changes: marker speeds, wrist flexion, the hands' distance."""
+    columns = []
+    for t in tracks:
+        v, _ = smoothed_derivatives(t.markers.reshape(t.n_frames, -1), rate, s.smooth_s)
+        columns.append(np.linalg.norm(v.reshape(t.n_frames, -1, 3), axis=2))
+        columns.append(np.linalg.norm(t.markers[:, 2] - t.markers[:, -1], axis=1)[:, None])
+    if len(tracks) == 2:
+        columns.append(np.linalg.norm(tracks[0].markers[:, 0] - tracks[1].markers[:, 0], axis=1)[:, None])
+    return _znorm(np.hstack(columns))
+
+
+def _soft_signs(tracks: list[ArmTrack], rate: float, s: Settings) -> np.ndarray:
+    """Signs of the derivatives made continuous: tanh(d / (k RMS)). Like the paper's signs they
+    ignore amplitude; unlike them they locate a direction change within a frame."""
+    columns = []
+    for t in tracks:
+        v, a = smoothed_derivatives(t.markers.reshape(t.n_frames, -1), rate, s.smooth_s)
+        for d in (v, a):
+            columns.append(np.tanh(d / (s.soft_sign * np.sqrt(np.mean(d * d, axis=0)) + 1e-12)))
+    return np.hstack(columns)
+
+
+def _match_rotation(b: list[ArmTrack], h: list[ArmTrack], path: np.ndarray) -> Rotation:
+    body_points = np.concatenate([t.markers for t in b], axis=1)
+    hand_points = np.concatenate([t.markers for t in h], axis=1)
+    i, j = path[:, 0], path[:, 1]
+    return procrustes_rotation(hand_points[j].reshape(-1, 3), body_points[i].reshape(-1, 3))
+
+
+def find_capture_rotation(body: list[ArmTrack], hand: list[ArmTrack], n_body, n_hand,
+                          c: TimeConstraints, s: Settings) -> Rotation:
+    """DTW on rotation-invariant features gives matched frames, Procrustes on their markers the
+    rotation; then DTW on the soft signs seen through it, and Procrustes again."""
+    rate = s.search_fps
+    b, h = _resampled(body, n_body, rate), _resampled(hand, n_hand, rate)
+    lo, hi = _pass1_band(b[0].n_frames, h[0].n_frames, s, c, rate)
+    ends = dict(open_begin=s.open_ends, open_end=s.open_ends)
+    result = dtw(_invariant_features(b, rate, s), _invariant_features(h, rate, s), lo, hi, "sqeuclidean", **ends)
+    rotation = _match_rotation(b, h, result.path)
+    body_f = _soft_signs(b, rate, s)
+    for _ in range(s.refine_iterations):
+        hand_f = _soft_signs([rotated(t, rotation) for t in h], rate, s)
+        result = dtw(body_f, hand_f, lo, hi, "sqeuclidean", **ends)
+        rotation = _match_rotation(b, h, result.path)
+    return rotation
+
+
+def pass1_features(body: list[ArmTrack], hand: list[ArmTrack], n_body: int, n_hand: int,
+                   rotation: Rotation, rate: float, s: Settings) -> tuple[np.ndarray, np.ndarray]:
+    """Pass-1 sign features of both clips on a grid of `rate` (hand tracks in their capture frame)."""
+    body, hand = _common_markers(body, hand)
+    b, h = _resampled(body, n_body, rate), _resampled(hand, n_hand, rate)
+    return _sign_features(b, rate, s), _sign_features(h, rate, s, rotation)
+
+
+def _dense_path(columns: np.ndarray) -> np.ndarray:
+    """A connected staircase through (i, round(columns[i])) for every row."""
+    cols = np.maximum.accumulate(np.round(columns).astype(np.int64))
+    cells = []
+    prev = cols[0]
+    for i, c in enumerate(cols):
+        cells.extend((i, j) for j in range(prev, c + 1))
+        prev = c
+    return np.array(cells, dtype=np.int64)
+
+
+def _palm_offset(body: ArmTrack, hand: ArmTrack, path: np.ndarray) -> Rotation:
+    """Constant rotation between the two rigs' palm frames, over matched frames."""
+    pb = Rotation.from_quat(body.palm[path[:, 0]])
+    ph = Rotation.from_quat(hand.palm[path[:, 1]])
+    return (ph.inv() * pb).mean()
+
+
+def align(body: list[ArmTrack], hand: list[ArmTrack], n_body: int, n_hand: int,
+          constraints: TimeConstraints | None = None, settings: Settings | None = None) -> Alignment:
+    """Hand-clip time for every body frame, from the two passes."""
+    s = settings or Settings()
+    c = constraints or TimeConstraints()
+    body, hand = _common_markers(body, hand)
+    rotation = find_capture_rotation(body, hand, n_body, n_hand, c, s)
+    hand = [rotated(t, rotation) for t in hand]
+
+    # Pass 1: phases, from the signs of the derivatives.
+    rate1 = s.coarse_fps
+    b1, h1 = _resampled(body, n_body, rate1), _resampled(hand, n_hand, rate1)
+    f_body, f_hand = _sign_features(b1, rate1, s), _sign_features(h1, rate1, s)
+    lo1, hi1 = _pass1_band(len(f_body), len(f_hand), s, c, rate1)
+    r1 = _signs_dtw(f_body, f_hand, lo1, hi1, s)
+    pass1 = PassResult(rate1, r1.distance, r1.path, lo1, hi1, len(f_body), len(f_hand))
+
+    # Pass 2: within phases, in a narrow band around pass 1.
+    rate2 = min(s.fine_fps, max(body[0].fps, hand[0].fps))
+    b2, h2 = _resampled(body, n_body, rate2), _resampled(hand, n_hand, rate2)
+    n2, m2 = b2[0].n_frames, h2[0].n_frames
+    coarse_cols = path_to_columns(r1.path, len(f_body))
+    fine_cols = np.interp(np.arange(n2) / rate2 * rate1, np.arange(len(f_body)), coarse_cols) * rate2 / rate1
+    h2 = _palms_matched(b2, h2, np.clip(np.round(fine_cols), 0, m2 - 1).astype(np.int64))
+    fb, fh = _pass2_features(b2, rate2, s), _pass2_features(h2, rate2, s)
+    radius = max(2, int(round(s.band_pass2_s * rate2)))
+    lo2, hi2 = bands.around_path(_dense_path(np.clip(fine_cols, 0, m2 - 1)), n2, m2, radius)
+    lo2, hi2 = _grid_band(n2, m2, c, rate2, lo2, hi2, s.open_ends)
+    cost = _pass2_cost(b2, h2, fb, fh, lo2, hi2, s)
+    r2 = dtw_cost(cost, lo2, hi2, m2, open_begin=s.open_ends, open_end=s.open_ends)
+    pass2 = PassResult(rate2, r2.distance, r2.path, lo2, hi2, n2, m2)
+
+    columns = _fit_warp(fb, fh, r2.path, n2, rate2, s)
+    hand_time = _to_body_frames(columns, r2.path, n2, m2, rate2, n_body, body[0].fps, s)
+    return Alignment(hand_time, rotation, pass1, pass2, [t.side for t in body])
+
+
+def _palms_matched(body: list[ArmTrack], hand: list[ArmTrack], cols: np.ndarray) -> list[ArmTrack]:
+    """Hand tracks with each palm turned by the rigs' constant palm offset (found over the
+    pass-1 matches), so the palm angle measures motion, not calibration."""
+    matched = np.stack([np.arange(len(cols)), cols], axis=1)
+    out = []
+    for tb, th in zip(body, hand):
+        offset = _palm_offset(tb, th, matched)
+        out.append(ArmTrack(th.side, th.fps, th.markers, (Rotation.from_quat(th.palm) * offset).as_quat()))
+    return out
+
+
+def _pass2_features(tracks: list[ArmTrack], rate: float, s: Settings) -> np.ndarray:
+    return _soft_signs(tracks, rate, s)
+
+
+def _pass2_cost(b2, h2, fb, fh, lo, hi, s: Settings) -> np.ndarray:
+    """Palm angle (the paper's pass 2) plus the soft signs, each scaled to its median in the band."""
+    palm = sum(band_cost(tb.palm, th.palm, lo, hi, metric="quat_angle") for tb, th in zip(b2, h2))
+    phases = band_cost(fb, fh, lo, hi, metric="sqeuclidean")
+    w = s.palm_weight
+    return w * palm / (np.median(palm) + 1e-9) + (1 - w) * phases / (np.median(phases) + 1e-9)
+
+
+def _sharpness(fb: np.ndarray, fh: np.ndarray, cols: np.ndarray, rate: float) -> np.ndarray:
+    """How much worse each row's match gets when shifted by 33-130 ms: high where the features
+    pin the timing down, near zero where nothing moves."""
+    rows = np.arange(len(fb))
+    j = np.clip(np.round(cols).astype(np.int64), 0, len(fh) - 1)
+    base = np.sum((fb - fh[j]) ** 2, axis=1)
+    gain = np.zeros(len(fb))
+    shifts = [max(1, int(round(t * rate))) for t in (0.033, 0.066, 0.133)]
+    for k in shifts:
+        for sign in (-1, 1):
+            jj = np.clip(j + sign * k, 0, len(fh) - 1)
+            gain += np.maximum(np.sum((fb[rows] - fh[jj]) ** 2, axis=1) - base, 0.0)
+    return gain / (2 * len(shifts))
+
+
+def _fit_warp(fb, fh, path, n_rows, rate, s: Settings) -> np.ndarray:
+    columns = path_to_columns(path, n_rows)
+    confidence = _sharpness(fb, fh, columns, rate)
+    confidence = confidence / (confidence.mean() + 1e-12)
+    stiffness = s.stiffness * (rate / 60.0) ** 4  # second differences shrink with the rate squared
+    return smooth_monotone(confident_fit(columns, confidence ** 2, stiffness), 0)
+
+
+def _to_body_frames(columns, path, n_rows, n_cols, rate, n_body, body_fps, s: Settings) -> np.ndarray:
+    """The fine-grid warp sampled at the body's frames, in hand seconds.
+
+    With open ends, body frames the path leaves on the hand clip's first or last sample (the hand
+    take starts later or ends sooner than the body's) are unmatched: NaN."""
+    body_rows = np.arange(n_body) / body_fps * rate
+    hand_time = np.interp(body_rows, np.arange(n_rows), columns) / rate
+    if s.open_ends:
+        first_rows = path[path[:, 1] == path[0, 1], 0]
+        last_rows = path[path[:, 1] == path[-1, 1], 0]
+        if path[0, 1] == 0 and first_rows.max() > 0:
+            hand_time[body_rows < first_rows.max()] = np.nan
+        if path[-1, 1] == n_cols - 1 and last_rows.min() < n_rows - 1:
+            hand_time[body_rows > last_rows.min()] = np.nan
+    return hand_time
+
+
+def pin_knots(c: TimeConstraints) -> list[tuple[float, float, float]]:
+    """Every constraint as (body_t, hand_lo_t, hand_hi_t), region corners included."""
+    knots = list(c.pins)
+    for b0, b1, h0, h1, tol in c.regions:
+        knots += [(b0, h0 - tol, h0 + tol), (b1, h1 - tol, h1 + tol)]
+    return knots
+
+
+def honour_constraints(hand_time: np.ndarray, body_fps: float, c: TimeConstraints,
+                       fixed_end_t: float | None) -> np.ndarray:
+    """Bend the warp (hand seconds per body frame) exactly through every constraint; with fixed
+    ends, also through (first frame, 0) and (last frame, `fixed_end_t`)."""
+    knots = [(bt * body_fps, lo, hi) for bt, lo, hi in pin_knots(c)]
+    if fixed_end_t is not None:
+        knots += [(0.0, 0.0, 0.0), (len(hand_time) - 1.0, fixed_end_t, fixed_end_t)]
+    matched = ~np.isnan(hand_time)
+    if not knots or not matched.any():
+        return hand_time
+    out = hand_time.copy()
+    out[matched] = through_knots(hand_time[matched], [(k - np.argmax(matched), lo, hi) for k, lo, hi in knots])
+    return out

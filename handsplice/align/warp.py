@@ -1,0 +1,79 @@
+"""From a DTW path to a smooth, strictly monotone warp body time -> hand time.
+
+A staircase path would freeze the fingers for a frame and then jump; the warp is the path's
+per-row mean column, smoothed, made strictly increasing, and then bent (monotonically, piecewise)
+through every constraint so smoothing never undoes what the user pinned."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+MIN_SLOPE = 1e-3  # hand samples per body sample: strictly increasing even through a hold
+
+
+def path_to_columns(path: np.ndarray, n_rows: int) -> np.ndarray:
+    """Mean matched column of every row (rows the path covers several times get their midpoint)."""
+    sums = np.bincount(path[:, 0], weights=path[:, 1], minlength=n_rows)
+    counts = np.bincount(path[:, 0], minlength=n_rows)
+    return sums / np.maximum(counts, 1)
+
+
+def smooth_monotone(columns: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian-smoothed and strictly increasing; the ends keep their values."""
+    if len(columns) < 3:
+        return columns.astype(float)
+    smooth = gaussian_filter1d(columns.astype(float), sigma, mode="nearest") if sigma > 0 else columns.astype(float)
+    increments = np.maximum(np.diff(smooth), MIN_SLOPE)
+    out = smooth[0] + np.concatenate([[0.0], np.cumsum(increments)])
+    # Keep the overall span of the smoothed curve (a hold's minimum slope must not push the end out).
+    span, got = smooth[-1] - smooth[0], out[-1] - out[0]
+    if got > 0 and span > 0:
+        out = smooth[0] + (out - out[0]) * (span / got)
+    return out
+
+
+def through_knots(warp: np.ndarray, knots: list[tuple[float, float, float]]) -> np.ndarray:
+    """Bend `warp` (sampled at rows 0..n-1) so it passes each knot (row, lo, hi) within [lo, hi].
+
+    Between consecutive knots the warp is remapped linearly in its own value, so it stays strictly
+    increasing and keeps its shape; outside the first and last knot it is shifted."""
+    if not knots:
+        return warp
+    rows = np.arange(len(warp), dtype=float)
+    knots = sorted(knots)
+    at = np.array([np.interp(r, rows, warp) for r, _, _ in knots])
+    target = np.array([min(max(v, lo), hi) for v, (_, lo, hi) in zip(at, knots)])
+    target = np.maximum.accumulate(target)  # validated constraints are ordered; guard ties
+    out = warp.copy()
+    first, last = knots[0][0], knots[-1][0]
+    out[rows < first] += target[0] - at[0]
+    out[rows > last] += target[-1] - at[-1]
+    for k in range(len(knots) - 1):
+        r0, r1 = knots[k][0], knots[k + 1][0]
+        inside = (rows >= r0) & (rows <= r1)
+        if at[k + 1] > at[k]:
+            scale = (target[k + 1] - target[k]) / (at[k + 1] - at[k])
+            out[inside] = target[k] + (warp[inside] - at[k]) * scale
+        else:
+            out[inside] = target[k]
+    return out
+
+
+def confident_fit(columns: np.ndarray, confidence: np.ndarray, stiffness: float) -> np.ndarray:
+    """Warp that follows `columns` where the match is well determined and bends smoothly (constant
+    tempo, in the limit) where it is not: a weighted Whittaker smoother,
+    argmin_w  sum c_i (w_i - columns_i)^2 + stiffness * sum (w_{i+1} - 2 w_i + w_{i-1})^2.
+
+    Still or featureless stretches (a pose held in both clips, a quiet lead-in) then take their
+    tempo from the confident matches around them instead of from noise."""
+    from scipy.sparse import diags
+    from scipy.sparse.linalg import spsolve
+
+    n = len(columns)
+    if n < 4:
+        return columns.astype(float)
+    c = np.maximum(confidence.astype(float), 1e-6)
+    second = diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(n - 2, n))
+    system = diags(c) + stiffness * (second.T @ second)
+    return spsolve(system.tocsc(), c * columns)

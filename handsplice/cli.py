@@ -1,0 +1,112 @@
+"""`handsplice splice | serve | worker`.
+
+Exit status: 0 on success, 2 for bad input (one line on stderr saying where and why), 1 otherwise."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from handsplice.errors import HandspliceError, OptionsError
+
+EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse's own exit status is 2 as well; keep the message to one line
+        self.print_usage(sys.stderr)
+        print(f"handsplice: error: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="handsplice", description="Splice separately captured finger motion onto body motion.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    splice = sub.add_parser("splice", help="align HAND to BODY and write BODY with HAND's fingers")
+    splice.add_argument("body", type=Path, help="body clip (BVH)")
+    splice.add_argument("hand", type=Path, help="hand clip (BVH)")
+    splice.add_argument("-o", "--output", type=Path, required=True, help="spliced BVH to write")
+    splice.add_argument("--constraints", type=Path, help="constraints JSON (api_schema/constraints.schema.json)")
+    splice.add_argument("--alignment", type=Path, help="write the alignment JSON here")
+    splice.add_argument("--side", choices=["left", "right", "both"], default="both")
+    splice.add_argument("--wrist", choices=["body", "hand", "blend"], default="body")
+    splice.add_argument("--map", type=Path, help="joint map JSON (the `joint_map` option)")
+    splice.add_argument("--endpoints", choices=["fixed", "open"], default="fixed")
+    splice.add_argument("--per-side", action="store_true", help="align each hand on its own")
+    splice.add_argument("--report", type=Path, help="write the report plots (PNG) into this folder")
+
+    serve = sub.add_parser("serve", help="run the HTTP API with workers (embedded Redis unless REDIS_URL is set)")
+    serve.add_argument("--host", default="127.0.0.1")
+    serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument("--workers", type=int, default=2)
+
+    worker = sub.add_parser("worker", help="run queue workers only (REDIS_URL must point at the service's Redis)")
+    worker.add_argument("-n", "--workers", type=int, default=1)
+    worker.add_argument("--burst", action="store_true", help="exit when the queue is empty")
+    return parser
+
+
+def _read_json(path: Path | None, what: str):
+    if path is None:
+        return None
+    try:
+        return json.loads(path.read_text())
+    except OSError as e:
+        raise OptionsError(f"cannot read {what} file: {e.strerror}", where=str(path)) from None
+    except json.JSONDecodeError as e:
+        raise OptionsError(f"{what} file is not JSON: {e.msg} at line {e.lineno} column {e.colno}",
+                           where=str(path)) from None
+
+
+def _splice(args) -> int:
+    from handsplice.motion.bvh import write_bvh
+    from handsplice.pipeline import splice_files
+
+    for path in (args.body, args.hand):
+        if not path.is_file():
+            raise OptionsError("no such file", where=str(path))
+    options = {"side": args.side, "wrist": args.wrist, "endpoints": args.endpoints, "per_side_warp": args.per_side}
+    joint_map = _read_json(args.map, "joint map")
+    if joint_map is not None:
+        options["joint_map"] = joint_map
+    constraints = _read_json(args.constraints, "constraints")
+    result = splice_files(args.body, args.hand, constraints, options)
+    write_bvh(result.motion, args.output)
+    if args.alignment:
+        args.alignment.write_text(json.dumps(result.alignment, indent=1))
+    if args.report:
+        from handsplice.report import render_report
+
+        args.report.mkdir(parents=True, exist_ok=True)
+        for name, png in render_report(result).items():
+            (args.report / name).write_bytes(png)
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "splice":
+            return _splice(args)
+        if args.command == "serve":
+            from service.runner import serve
+
+            return serve(args.host, args.port, args.workers)
+        from worker.main import run
+
+        return run(n=args.workers, burst=args.burst)
+    except HandspliceError as e:
+        print(f"handsplice: {e}".replace("\n", " "), file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return EXIT_FAILURE
+    except Exception as e:  # a bug or an environment problem, not the caller's input
+        print(f"handsplice: internal error: {type(e).__name__}: {e}".replace("\n", " "), file=sys.stderr)
+        return EXIT_FAILURE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,289 @@
+"""The whole splice, as the CLI and the workers run it: read, find roles, align, splice.
+
+Inputs are validated here once (options, constraints against the clips' frame ranges, joint
+roles), so every caller reports bad input the same way: a HandspliceError with a stable code."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from pydantic import ValidationError
+
+from api_schema.constraints import Constraints
+from api_schema.options import SpliceOptions
+from handsplice.align.features import arm_track
+from handsplice.align.two_pass import Alignment, Settings, TimeConstraints, align, honour_constraints
+from handsplice.errors import ConstraintError, JointRoleError, OptionsError
+from handsplice.motion import Motion
+from handsplice.motion.bvh import read_bvh, read_bvh_header
+from handsplice.motion.kinematics import forward_kinematics
+from handsplice.motion.roles import ArmRoles, find_arm, find_torso, sides_present
+from handsplice.splice.splice import splice_hand
+
+Progress = Callable[[str, float], None]
+
+
+@dataclass
+class SpliceResult:
+    motion: Motion
+    alignment: dict
+    timings: dict[str, float]
+    warps: dict[str, Alignment] = field(default_factory=dict)  # 'both' or per side
+    body_tracks: dict = field(default_factory=dict)  # side -> ArmTrack (for reports and benchmarks)
+    hand_tracks: dict = field(default_factory=dict)
+    settings: Settings | None = None
+    time_constraints: TimeConstraints | None = None
+
+
+def _pydantic_message(e: ValidationError) -> str:
+    return "; ".join(f"{'.'.join(str(p) for p in err['loc']) or '(root)'}: {err['msg']}" for err in e.errors())
+
+
+def parse_options(options: dict | SpliceOptions | None) -> SpliceOptions:
+    if isinstance(options, SpliceOptions):
+        return options
+    try:
+        return SpliceOptions.model_validate(options or {})
+    except ValidationError as e:
+        raise OptionsError(_pydantic_message(e), where="options") from None
+
+
+def parse_constraints(constraints: dict | Constraints | None) -> Constraints:
+    if isinstance(constraints, Constraints):
+        return constraints
+    try:
+        return Constraints.model_validate(constraints or {})
+    except ValidationError as e:
+        raise ConstraintError(_pydantic_message(e), where="constraints") from None
+
+
+def time_constraints(c: Constraints, body_frames: int, body_fps: float,
+                     hand_frames: int, hand_fps: float) -> TimeConstraints:
+    """Frames/seconds of each clip -> seconds, checked against each clip's range."""
+    body_end, hand_end = (body_frames - 1) / body_fps, (hand_frames - 1) / hand_fps
+
+    def check(value_t, end_t, label, what):
+        if not 0 <= value_t <= end_t + 1e-9:
+            raise ConstraintError(f"{what} is outside the clip (0 .. {end_t:.4g} s)", where=label)
+
+    pins, pin_labels = [], []
+    for k, p in enumerate(c.pairs):
+        b = p.body_frame / body_fps if p.body_frame is not None else p.body_time
+        h = p.hand_frame / hand_fps if p.hand_frame is not None else p.hand_time
+        label = f"constraints.pairs[{k}]"
+        desc = ", ".join(f"{key} {val}" for key, val in p.model_dump(exclude_none=True).items())
+        check(b, body_end, f"{label} ({desc})", f"body {'frame ' + str(p.body_frame) if p.body_frame is not None else 'time ' + str(p.body_time)}")
+        check(h, hand_end, f"{label} ({desc})", f"hand {'frame ' + str(p.hand_frame) if p.hand_frame is not None else 'time ' + str(p.hand_time)}")
+        tol = p.tolerance / hand_fps
+        pins.append((b, max(h - tol, 0.0), min(h + tol, hand_end)))
+        pin_labels.append(f"{label} ({desc})")
+    regions, region_labels = [], []
+    for k, r in enumerate(c.regions):
+        label = f"constraints.regions[{k}] (body {list(r.body)}, hand {list(r.hand)})"
+        b0, b1 = r.body[0] / body_fps, r.body[1] / body_fps
+        h0, h1 = r.hand[0] / hand_fps, r.hand[1] / hand_fps
+        check(b1, body_end, label, f"body frame {r.body[1]}")
+        check(h1, hand_end, label, f"hand frame {r.hand[1]}")
+        regions.append((b0, b1, h0, h1, r.tolerance / hand_fps))
+        region_labels.append(label)
+    _check_order(pins, pin_labels, regions, region_labels)
+    return TimeConstraints(pins, pin_labels, regions, region_labels)
+
+
+def _check_order(pins, pin_labels, regions, region_labels) -> None:
+    """Constraints must not cross: later body times need later (or overlapping) hand times."""
+    knots = [(b, lo, hi, label) for (b, lo, hi), label in zip(pins, pin_labels)]
+    for (b0, b1, h0, h1, tol), label in zip(regions, region_labels):
+        knots += [(b0, h0 - tol, h0 + tol, label), (b1, h1 - tol, h1 + tol, label)]
+    knots.sort(key=lambda k: k[0])
+    for (b_a, lo_a, _, la), (b_b, _, hi_b, lb) in zip(knots, knots[1:]):
+        if hi_b < lo_a - 1e-9 or (b_b == b_a and la != lb and hi_b <= lo_a):
+            raise ConstraintError(f"crosses {la}: a later body moment cannot show an earlier hand moment",
+                                  where=lb)
+
+
+def _sides(options: SpliceOptions, body: Motion, hand: Motion) -> list[str]:
+    body_sides = sides_present(body)
+    hand_sides = sides_present(hand)
+    wanted = ["left", "right"] if options.side == "both" else [options.side]
+    if not hand_sides:  # a hand-only rig whose joints carry no side: the request says which
+        if options.side == "both":
+            raise OptionsError("the hand clip's joints carry no side (e.g. WRIST, INDEX_MCP): "
+                               "say which hand it is with side=left or side=right", where="options.side")
+        hand_sides = wanted
+    sides = [s for s in wanted if s in body_sides and s in hand_sides]
+    if not sides:
+        raise JointRoleError(
+            f"no {' or '.join(wanted)} arm in both clips (body has {body_sides or 'none'}, "
+            f"hand has {hand_sides or 'none'}); joints seen in the hand clip: "
+            f"{', '.join(j.name for j in hand.joints)}", where="options.side")
+    return sides
+
+
+def _joint_map(options: SpliceOptions, clip: str, side: str) -> dict | None:
+    maps = options.joint_map
+    clip_map = getattr(maps, clip) if maps else None
+    side_map = getattr(clip_map, side) if clip_map else None
+    return side_map.model_dump(exclude_none=True) if side_map else None
+
+
+def _roles(options: SpliceOptions, body: Motion, hand: Motion, sides: list[str]):
+    body_arms, hand_arms = {}, {}
+    for side in sides:
+        body_arms[side] = _with_where(find_arm, "body", body, side, _joint_map(options, "body", side))
+        hand_arms[side] = _with_where(find_arm, "hand", hand, side, _joint_map(options, "hand", side))
+    torso_name = options.joint_map.body.torso if options.joint_map and options.joint_map.body else None
+    body_torso = _with_where(find_torso, "body", body, torso_name)
+    try:
+        hand_name = options.joint_map.hand.torso if options.joint_map and options.joint_map.hand else None
+        hand_torso = find_torso(hand, hand_name) if hand_name or len(sides_present(hand)) == 2 else None
+    except JointRoleError:
+        hand_torso = None  # a hand session without a torso: its capture frame stands in
+    return body_arms, hand_arms, body_torso, hand_torso
+
+
+def _with_where(fn, clip, *args):
+    try:
+        return fn(*args)
+    except JointRoleError as e:
+        e.where = f"{clip} clip" + (f" ({e.where})" if e.where else "")
+        raise
+
+
+def check_inputs(body_path, hand_path, constraints=None, options=None) -> None:
+    """The cheap checks: options, BVH headers, joint roles, constraint schema and ranges."""
+    opts = parse_options(options)
+    cons = parse_constraints(constraints)
+    body_h, hand_h = read_bvh_header(body_path), read_bvh_header(hand_path)
+    body = Motion(body_h.joints, body_h.frame_time, np.zeros((0, body_h.n_channels)), Path(body_path).stem)
+    hand = Motion(hand_h.joints, hand_h.frame_time, np.zeros((0, hand_h.n_channels)), Path(hand_path).stem)
+    _roles(opts, body, hand, _sides(opts, body, hand))
+    time_constraints(cons, body_h.n_frames, 1 / body_h.frame_time, hand_h.n_frames, 1 / hand_h.frame_time)
+
+
+def settings_for(options: SpliceOptions) -> Settings:
+    kwargs = {"open_ends": options.endpoints == "open"}
+    if options.band_pass1 is not None:
+        kwargs["band_pass1"] = options.band_pass1
+    if options.band_pass2 is not None:
+        kwargs["band_pass2_s"] = options.band_pass2 / Settings.fine_fps
+    return Settings(**kwargs)
+
+
+def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
+                   progress: Progress | None = None) -> SpliceResult:
+    report = progress or (lambda stage, fraction: None)
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(stage):
+        nonlocal clock
+        now = time.perf_counter()
+        timings[stage] = timings.get(stage, 0.0) + now - clock
+        clock = now
+
+    opts, cons = parse_options(options), parse_constraints(constraints)
+    sides = _sides(opts, body, hand)
+    body_arms, hand_arms, body_torso, hand_torso = _roles(opts, body, hand, sides)
+    tc = time_constraints(cons, body.n_frames, body.fps, hand.n_frames, hand.fps)
+    for clip, motion in (("body", body), ("hand", hand)):
+        if motion.n_frames < 8:
+            raise OptionsError(f"the {clip} clip has {motion.n_frames} frames; at least 8 are needed to align",
+                               where=f"{clip} clip")
+    report("features", 0.1)
+    body_pos, body_rot = forward_kinematics(body)
+    hand_pos, hand_rot = forward_kinematics(hand)
+    body_tracks = {s: arm_track(body, body_arms[s], body_pos, body_rot, body_torso) for s in sides}
+    hand_tracks = {s: arm_track(hand, hand_arms[s], hand_pos, hand_rot, hand_torso) for s in sides}
+    lap("features")
+
+    groups = [[s] for s in sides] if opts.per_side_warp else [sides]
+    settings = settings_for(opts)
+    warps: dict[str, Alignment] = {}
+    hand_times: dict[str, np.ndarray] = {}
+    for k, group in enumerate(groups):
+        report("align", 0.2 + 0.6 * k / len(groups))
+        result = align([body_tracks[s] for s in group], [hand_tracks[s] for s in group],
+                       body.n_frames, hand.n_frames, tc, settings)
+        fixed_end = None if settings.open_ends else (hand.n_frames - 1) / hand.fps
+        hand_time = honour_constraints(result.hand_time_for_body_frame, body.fps, tc, fixed_end)
+        key = group[0] if opts.per_side_warp else "both"
+        warps[key] = result
+        for s in group:
+            hand_times[s] = hand_time
+    lap("align")
+
+    report("splice", 0.85)
+    out = body
+    for s in sides:
+        frames = _fill_unmatched(hand_times[s] * hand.fps, hand.n_frames)
+        out = splice_hand(body, hand, body_arms[s], hand_arms[s], frames, wrist=opts.wrist,
+                          out=None if out is body else out)
+    lap("splice")
+    report("done", 1.0)
+    alignment = alignment_document(body, hand, sides, hand_times, warps, opts, cons, timings)
+    return SpliceResult(out, alignment, timings, warps, body_tracks, hand_tracks, settings, tc)
+
+
+def _fill_unmatched(hand_frames: np.ndarray, n_hand: int) -> np.ndarray:
+    """Frames for the splice: unmatched body frames hold the nearest matched hand frame."""
+    out = hand_frames.copy()
+    matched = np.flatnonzero(~np.isnan(out))
+    if len(matched) == 0:
+        return np.zeros_like(out)
+    out[: matched[0]] = out[matched[0]]
+    out[matched[-1] + 1:] = out[matched[-1]]
+    return np.clip(out, 0.0, n_hand - 1.0)
+
+
+def _nullable(values: np.ndarray, digits: int = 4) -> list:
+    return [None if math.isnan(v) else round(float(v), digits) for v in values]
+
+
+def alignment_document(body, hand, sides, hand_times, warps, opts, cons, timings) -> dict:
+    """The alignment as JSON: hand frame (and times) for every body frame, plus the pass costs."""
+    first = hand_times[sides[0]]
+    doc = {
+        "body": {"name": body.name, "frames": body.n_frames, "fps": body.fps},
+        "hand": {"name": hand.name, "frames": hand.n_frames, "fps": hand.fps},
+        "sides": sides,
+        "hand_frame_for_body_frame": _nullable(first * hand.fps),
+        "body_frame_time": [round(k / body.fps, 6) for k in range(body.n_frames)],
+        "hand_frame_time": _nullable(first, 6),
+        "warps": {},
+        "options": opts.model_dump(exclude_none=True),
+        "constraints": cons.model_dump(exclude_none=True),
+        "timings_s": {k: round(v, 4) for k, v in timings.items()},
+    }
+    for key, w in warps.items():
+        entry = {
+            "capture_rotation_quat_xyzw": [round(float(v), 6) for v in w.capture_rotation.as_quat()],
+            "pass1": {"cost": float(w.pass1.distance), "fps": w.pass1.fps, "path_length": int(len(w.pass1.path)),
+                      "mean_cost": float(w.pass1.distance / len(w.pass1.path))},
+            "pass2": {"cost": float(w.pass2.distance), "fps": w.pass2.fps, "path_length": int(len(w.pass2.path)),
+                      "mean_cost_rad": float(w.pass2.distance / len(w.pass2.path))},
+        }
+        if key != "both":
+            entry["hand_frame_for_body_frame"] = _nullable(hand_times[key] * hand.fps)
+        doc["warps"][key] = entry
+    doc["pass_costs"] = {"pass1": sum(w.pass1.distance for w in warps.values()),
+                         "pass2": sum(w.pass2.distance for w in warps.values())}
+    return doc
+
+
+def splice_files(body_path, hand_path, constraints=None, options=None,
+                 progress: Progress | None = None) -> SpliceResult:
+    report = progress or (lambda stage, fraction: None)
+    report("read", 0.0)
+    started = time.perf_counter()
+    body, hand = read_bvh(body_path), read_bvh(hand_path)
+    read_s = time.perf_counter() - started
+    result = splice_motions(body, hand, constraints, options, progress)
+    result.timings = {"read": read_s, **result.timings}
+    result.alignment["timings_s"] = {k: round(v, 4) for k, v in result.timings.items()}
+    return result
