@@ -10,7 +10,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
 class Settings(BaseSettings):
-    model_config = SettingsConfigDict(env_prefix="HANDSPLICE_", extra="ignore")
+    model_config = SettingsConfigDict(env_prefix="HANDSPLICE_", extra="ignore", populate_by_name=True)
 
     redis_url: str | None = Field(
         None, validation_alias=AliasChoices("REDIS_URL", "HANDSPLICE_REDIS_URL"),

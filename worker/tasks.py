@@ -33,7 +33,8 @@ class _Progress:
         self.job, self.last_write, self.value, self.stage = job, 0.0, 0.0, None
 
     def __call__(self, stage: str, fraction: float) -> None:
-        self.value = max(self.value, min(max(float(fraction), 0.0), 1.0))
+        # The pipeline's 1.0 is not the job's: storing the outputs comes after it.
+        self.value = max(self.value, min(max(float(fraction), 0.0), 1.0) * 0.97)
         t = time.monotonic()
         if stage != self.stage or t - self.last_write >= PROGRESS_EVERY_S:
             self.stage, self.last_write = stage, t
@@ -49,6 +50,13 @@ def _message(err: HandspliceError, paths: dict[Path, str]) -> str:
     for path, label in paths.items():
         text = text.replace(path.name, label)
     return text
+
+
+def _costs(alignment: dict) -> dict:
+    """The figures of the report: total and per-warp pass costs."""
+    warps = alignment.get("warps") or {}
+    return {"pass_costs": alignment.get("pass_costs"),
+            "warps": {k: {p: w[p] for p in ("pass1", "pass2") if p in w} for k, w in warps.items()}}
 
 
 def run_splice(job_id: str) -> dict:
@@ -75,7 +83,7 @@ def run_splice(job_id: str) -> dict:
             log.info("job %s: bad input: %s %s", job_id, e.code, e)
             return {"status": "failed", "code": e.code}
 
-    progress("store", 0.99)
+    progress("store", 1.0)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="handsplice-") as tmp:
         out = Path(tmp) / "result.bvh"
@@ -89,7 +97,7 @@ def run_splice(job_id: str) -> dict:
     timings["store"] = round(time.perf_counter() - t0, 4)
 
     done = records.transition(job_id, "succeeded", ("running",), timings=timings, report_files=sorted(plots),
-                              costs=result.alignment.get("costs"), error=None)
+                              costs=_costs(result.alignment), error=None)
     if done is None:  # canceled while we worked: leave nothing behind
         store.delete_job(job_id)
         return {"skipped": True}
