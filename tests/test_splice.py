@@ -187,7 +187,26 @@ def test_graft_on_coarse_cmu_hand_keeps_the_coarse_joints(clip):
     before, after = _columns(body), _columns(out)
     assert all(np.array_equal(before[k], after[k]) for k in before)  # RightFingerBase, RThumb included
     new = [j for j in out.joints if j.name.startswith("RightHand_r")]
-    assert len(new) == 15 and all(out.joints[j.parent].name in ("RightHand", *[n.name for n in new]) for j in new)
+    assert len(new) == 15
+    # they hang from RightFingerBase, the CMU palm joint (on the wrist, carrying the palm's rotation)
+    roots = [j for j in new if not out.joints[j.parent].name.startswith("RightHand_r")]
+    assert {out.joints[j.parent].name for j in roots} == {"RightFingerBase"} and len(roots) == 5
+    assert [j.first_channel for j in out.joints] == list(np.cumsum([0] + [len(j.channels) for j in out.joints[:-1]]))
+    back = parse_bvh(format_bvh(out))
+    assert [j.name for j in back.joints] == [j.name for j in out.joints]
+    assert np.abs(back.data - out.data).max() < 1e-6
+
+
+def test_coarse_cmu_hand_from_the_same_coarse_rig_is_mapped(clip):
+    """A coarse hand fed by the same coarse rig is mapped by name, not grafted."""
+    full = clip(CMU_WAVE, 600)
+    body = _zero_fingers(full)
+    frames = np.arange(body.n_frames, dtype=np.float64)
+    out = _spliced_both(body, {"left": full, "right": full}, {"left": frames, "right": frames})
+    assert [j.name for j in out.joints] == [j.name for j in body.joints]
+    fingers = [i for s in ("left", "right") for i in find_arm(full, s).fingers]
+    assert {full.joints[i].name for i in fingers} >= {"LeftFingerBase", "LThumb", "RightHandIndex1"}
+    assert _angle_deg(local_rotations(full)[:, fingers], local_rotations(out)[:, fingers]).max() < 1e-6
 
 
 def test_graft_scale_follows_the_body_hand(clip):
@@ -293,6 +312,25 @@ def test_mapping_corrects_for_different_rest_poses(bandai_fingers):
         # the unmatched body joint (ExtraTHUMB_CMC_FE) keeps its channels
         extra = out.joints[out.joint_index(("LeftHand" if side == "left" else "RightHand") + "ExtraTHUMB_CMC_FE")]
         assert np.all(out.data[:, rotation_columns(extra)] == 0.0)
+
+
+def test_mapping_a_mirrored_hand_clip_onto_another_rig(bandai_fingers, clip):
+    """ManipNet (left-handed frame, its own names) onto HumanIK-named fingers with other rest
+    directions: every mapped bone points, in the palm frame, where the reflected clip's does."""
+    body = _other_rig(bandai_fingers, seed=9)
+    hand = clip(MANIP["left"], body.n_frames)
+    b_arm, h_arm = find_arm(body, "left"), find_arm(hand, "left")
+    out = splice_hand(body, hand, b_arm, h_arm, np.arange(body.n_frames, dtype=np.float64))
+    b_frame = body_palm_frame(out, b_arm.forearm, b_arm.hand, b_arm.finger_chains, "left")
+    h_frame = hand_clip_palm_frame(hand, h_arm.hand, h_arm.finger_chains, "left")
+    assert h_frame.mirrored
+    got, want = _bone_dirs_in_palm(out, b_arm, b_frame), _bone_dirs_in_palm(hand, h_arm, h_frame)
+    shared = [k for k in got if k in want]
+    assert len(shared) >= 10
+    for k in shared:
+        w = want[k] * np.array([1.0, 1.0, -1.0])  # the reflection flips the knuckle-line axis
+        err = np.degrees(np.arccos(np.clip(np.sum(got[k] * w, axis=1), -1, 1)))
+        assert err.max() < 1e-4, (k, err.max())
 
 
 # ---------------------------------------------------------------- invariants

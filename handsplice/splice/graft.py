@@ -18,8 +18,9 @@ DEFAULT_ORDER = ("Zrotation", "Xrotation", "Yrotation")
 
 def graft_fingers(body: Motion, body_hand: int, hand: Motion, wrist: int, local: np.ndarray,
                   align: np.ndarray, scale: float, reflection: np.ndarray | None = None,
-                  start_frame: int = 0) -> Motion:
-    """A new Motion: `body` with `hand`'s joints below `wrist` attached under `body_hand`.
+                  start_frame: int = 0, prefix: str | None = None) -> Motion:
+    """A new Motion: `body` with `hand`'s joints below `wrist` attached under `body_hand`, named
+    f"{prefix}_{name}" (prefix: body_hand's name) so the two sides never collide.
 
     local: (F_body, J_hand, 4) the hand clip's local rotations already sampled at the body's
     frames (and reflected, S R S, when `reflection` is given: it is applied here to the offsets). New columns go where the joints go in depth-first order; every other column is the
@@ -51,7 +52,7 @@ def graft_fingers(body: Motion, body_hand: int, hand: Motion, wrist: int, local:
         elif reflection is None and src.rotation_order == order:
             start = _angles_at(hand, hj, start_frame)
         columns.append(euler_channels(q, order, start))
-        name = _unique(f"{body.joints[body_hand].name}_{src.name}", taken)
+        name = _unique(f"{prefix or body.joints[body_hand].name}_{src.name}", taken)
         parent = body_hand if is_root else new_index[src.parent]
         new_joints.append(Joint(name, parent, m @ src.offset, rot_channels,
                                 None if src.end_site is None else m @ src.end_site, col + n_cols))

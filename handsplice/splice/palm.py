@@ -24,7 +24,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from handsplice.errors import JointRoleError
-from handsplice.motion.kinematics import local_rotations
+from handsplice.motion.kinematics import local_rotations, rotation_columns
 from handsplice.motion.skeleton import Motion
 
 LONG_FINGERS = ("index", "middle", "ring", "pinky")  # radial to ulnar
@@ -215,15 +215,20 @@ def body_palm_frame(body: Motion, forearm: int, hand: int,
 def elbow_axis_in_hand(body: Motion, forearm: int, hand: int) -> np.ndarray:
     """Mean of upper-arm x forearm over the clip, in the hand joint's frame (weighted by the
     sine of the elbow angle, so a straight elbow, whose axis is undefined, counts for nothing)."""
-    q = local_rotations(body)
-    rot_f = Rotation.from_quat(q[:, forearm])
-    rot_h = Rotation.from_quat(q[:, hand])
+    rot_f, rot_h = _channel_rotation(body, forearm), _channel_rotation(body, hand)
     fore = rot_f.apply(body.joints[hand].offset)  # in the upper arm's frame
     u = np.broadcast_to(body.joints[forearm].offset, fore.shape)
     norm = np.linalg.norm(u, axis=1) * np.linalg.norm(fore, axis=1)
     axis = np.cross(u, fore) / np.where(norm > 0, norm, 1.0)[:, None]
     in_hand = (rot_f * rot_h).inv().apply(axis)
     return in_hand.mean(axis=0)
+
+
+def _channel_rotation(motion: Motion, joint: int) -> Rotation:
+    j = motion.joints[joint]
+    if not j.rotation_order:
+        return Rotation.identity(motion.n_frames)
+    return Rotation.from_euler(j.rotation_order, motion.data[:, rotation_columns(j)], degrees=True)
 
 
 def _snap(n: np.ndarray, d: np.ndarray) -> np.ndarray:

@@ -1,12 +1,15 @@
 """Write a hand clip's fingers, time-warped, onto a body clip (DESIGN.md step 9).
 
-Two cases, chosen by what the body's hand has:
-- mapping: the body has its own long fingers (three or more of index..pinky). Each body finger
-  joint with a counterpart in the hand clip gets the counterpart's pose relative to the palm;
-  the others keep their channels.
+Two cases, chosen by what the body's hand has (needs_graft):
+- mapping: the body has its own long fingers (three or more of index..pinky), or a coarse hand
+  and a hand clip no finer (CMU onto CMU). Each body finger joint with a counterpart in the hand
+  clip (same name, else same finger label and segment) gets the counterpart's pose relative to
+  the palm; the others keep their channels.
 - grafting: the body's hand has no fingers, or only coarse ones (CMU's FingerBase / HandIndex1 /
-  Thumb mitten). The hand clip's finger hierarchy is attached under the body's hand (graft.py);
-  coarse joints keep their channels.
+  Thumb mitten) while the hand clip has separate fingers. The hand clip's finger hierarchy is
+  attached under the body's hand (graft.py); the coarse joints keep their channels: a mitten
+  bone has no single counterpart among five fingers, and the output should carry the fingers
+  the hand clip has rather than a mitten averaged from them.
 
 Rest-pose correction (mapping). The palm frames B (body) and H (hand clip) give the constant
 A = B H^T (palm.py). For a pair (body joint b, hand joint h) with rest bone directions u_b and
@@ -75,21 +78,41 @@ def splice_hand(body: Motion, hand: Motion, body_arm, hand_arm, hand_frames: np.
     local = reflect(local, s)
     start_frame = int(np.clip(np.rint(frames[0]), 0, hand.n_frames - 1))
 
-    long_fingers = [k for k in LONG_FINGERS if b_chains.get(k)]
-    if len(long_fingers) >= MIN_MAPPED_FINGERS:
-        b_frame = body_palm_frame(work, b_fore, b_hand, b_chains, body_arm.side)
-        a = alignment(b_frame, h_frame)
+    b_frame = body_palm_frame(work, b_fore, b_hand, b_chains, body_arm.side)
+    a = alignment(b_frame, h_frame)
+    if not needs_graft(body_arm, hand_arm):
         _map_fingers(work, b_hand, b_chains, b_frame, hand, hand_arm, h_frame, local, a, start_frame)
     else:
-        b_frame = body_palm_frame(work, b_fore, b_hand, b_chains, body_arm.side)
-        a = alignment(b_frame, h_frame)
-        work = graft_fingers(work, b_hand, hand, hand_arm.hand, local, a,
-                             b_frame.length / h_frame.length, s, start_frame)
+        work = graft_fingers(work, graft_parent(work, b_hand, b_chains), hand, hand_arm.hand, local, a,
+                             b_frame.length / h_frame.length, s, start_frame, work.joints[b_hand].name)
         b_hand, b_fore = work.joint_index(body.joints[body_arm.hand].name), work.joint_index(body.joints[body_arm.forearm].name)
 
     if wrist != "body":
         _splice_wrist(work, b_hand, hand, hand_arm, local, a, s, wrist)
     return work
+
+
+def needs_graft(body_arm, hand_arm) -> bool:
+    """Graft when the body's hand has no fingers, or only a coarse hand (fewer than three long
+    fingers, e.g. CMU's FingerBase/Thumb mitten) while the hand clip has more long fingers than
+    it. Otherwise map: a detailed body hand, or a coarse one fed by the same coarse rig."""
+    if not body_arm.fingers:
+        return True
+    body_long = sum(1 for k in LONG_FINGERS if body_arm.finger_chains.get(k))
+    hand_long = sum(1 for k in LONG_FINGERS if hand_arm.finger_chains.get(k))
+    return body_long < MIN_MAPPED_FINGERS and hand_long > body_long
+
+
+def graft_parent(body: Motion, hand: int, chains: dict[str, list[int]]) -> int:
+    """The joint grafted fingers hang from: the hand, unless a coarse hand has a palm joint, a
+    non-thumb finger chain whose first joint sits on the wrist (CMU's LeftFingerBase: zero offset,
+    its child at the knuckles). That joint, not the hand, carries the palm's rotation (in CMU
+    13_26 it is 45° from LeftHand on average), and its rest frame is the hand's."""
+    scale = max(float(np.linalg.norm(body.joints[hand].offset)), 1e-12)
+    palms = [c[0] for k, c in chains.items() if k != "thumb" and k.split("_")[0] not in LONG_FINGERS
+             and len(c) >= 2 and body.joints[c[0]].parent == hand
+             and np.linalg.norm(body.joints[c[0]].offset) < 1e-6 * scale]
+    return palms[0] if len(palms) == 1 else hand
 
 
 def _working_copy(body: Motion, out: Motion | None) -> Motion:
