@@ -125,7 +125,8 @@ def load_source(name: str) -> Motion:
     return Motion(src.joints, src.frame_time, src.data[first:last].copy(), name)
 
 
-def make_pair(name: str, seed: int = 0, hard: bool = True, lead: float = 1.0) -> Pair:
+def make_pair(name: str, seed: int = 0, hard: bool = True, lead: float = 1.0, **knobs) -> Pair:
+    """knobs override the hard-case distortions: variation_deg, noise, gain_range, sway_deg, tempo_range, holds."""
     rng = np.random.default_rng(seed)
     src = load_source(name)
     rot = local_rotations(src)
@@ -141,11 +142,15 @@ def make_pair(name: str, seed: int = 0, hard: bool = True, lead: float = 1.0) ->
 
     # Hand: a different performance of the same gesture.
     lead_in, lead_out = rng.uniform(0.3, lead, size=2)
-    tempo = (0.5, 2.0) if hard else (0.8, 1.25)
+    tempo = knobs.get("tempo_range", (0.5, 2.0) if hard else (0.8, 1.25))
     hand_holds = [(a + rng.uniform(0.2, 0.4) * (b - a), rng.uniform(0.3, 0.6))] if hard else []
+    if not knobs.get("holds", True):
+        hand_holds, body_hold = [], []
+        s_body = _warp(rng, 1 / BODY_FPS, a, b, (1.0, 1.0), [])
+        body = _resample_body(src, rot, s_body, finger_joints)
     s_hand = _warp(rng, 1 / HAND_FPS, a - lead_in, b + lead_out, tempo, hand_holds)
     settings = {"seed": seed, "hard": hard, "lead_in_s": round(float(lead_in), 3), "lead_out_s": round(float(lead_out), 3)}
-    hand = _hand_session(rng, src, rot, s_hand, arms, hard, settings)
+    hand = _hand_session(rng, src, rot, s_hand, arms, hard, settings, knobs)
 
     true_fingers = _sample(rot[:, finger_joints], src.fps, s_body)
     return Pair(name, body, hand, s_body, s_hand, true_fingers,
@@ -173,7 +178,7 @@ def _resample_body(src: Motion, rot: np.ndarray, s_body: np.ndarray, finger_join
     return Motion(joints, 1 / BODY_FPS, data, src.name + "_body")
 
 
-def _hand_session(rng, src, rot, s_hand, arms, hard, settings) -> Motion:
+def _hand_session(rng, src, rot, s_hand, arms, hard, settings, knobs) -> Motion:
     dt = 1 / HAND_FPS
     n = len(s_hand)
     q = _sample(rot, src.fps, s_hand)
@@ -182,7 +187,7 @@ def _hand_session(rng, src, rot, s_hand, arms, hard, settings) -> Motion:
     arm_joints = set()
     for arm in arms.values():
         arm_joints |= {arm.upper_arm, arm.forearm, arm.hand, *arm.fingers}
-    sway = np.radians(1.5 if hard else 0.5)
+    sway = np.radians(knobs.get("sway_deg", 1.5 if hard else 0.5))
     for j in range(len(src.joints)):
         if j in arm_joints:
             continue
@@ -193,12 +198,12 @@ def _hand_session(rng, src, rot, s_hand, arms, hard, settings) -> Motion:
     # A different performance: amplitude and small variations of the arm angles.
     gains = {}
     for side, arm in arms.items():
-        gain = rng.uniform(0.6, 1.5) if hard else rng.uniform(0.85, 1.15)
+        gain = rng.uniform(*knobs.get("gain_range", (0.6, 1.5) if hard else (0.85, 1.15)))
         gains[side] = round(float(gain), 3)
         for part in ARM_PARTS:
             j = getattr(arm, part)
             q[:, j] = _scale_about_mean(q[:, j], gain * rng.uniform(0.9, 1.1))
-            vary = Rotation.from_rotvec(_smooth_noise(rng, n, dt, 0.5, 3) * np.radians(3.0 if hard else 1.0) / np.sqrt(3))
+            vary = Rotation.from_rotvec(_smooth_noise(rng, n, dt, 0.5, 3) * np.radians(knobs.get("variation_deg", 3.0 if hard else 1.0)) / np.sqrt(3))
             q[:, j] = (Rotation.from_quat(q[:, j]) * vary).as_quat()
     settings["arm_gain"] = gains
 
@@ -216,7 +221,7 @@ def _hand_session(rng, src, rot, s_hand, arms, hard, settings) -> Motion:
     shift = rng.uniform(-50, 50, size=3)
     settings.update(capture_yaw_deg=round(float(yaw), 1), units=float(units))
     bone = rng.uniform(0.95, 1.05)
-    noise_pos = 0.003 * float(np.linalg.norm(src.joints[arms["left"].hand].offset))
+    noise_pos = knobs.get("noise", 0.003) * float(np.linalg.norm(src.joints[arms["left"].hand].offset))
 
     joints = [_joint("HandRoot", -1, [0, 0, 0], ["Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation"])]
     columns: list[np.ndarray] = [np.zeros((n, 6))]

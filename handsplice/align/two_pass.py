@@ -34,6 +34,7 @@ class Settings:
     band_pass1: float | None = None  # half-width, fraction of the longer clip (None: automatic)
     band_pass2_s: float = 0.25  # half-width around the pass-1 path, seconds
     stiffness: float = 3e3  # warp fit: resistance to tempo change where matches are weak (at 60 Hz)
+    tempo_weight: float = 0.05  # warp fit: pull towards the mean tempo where nothing is matched
     refine_iterations: int = 2
     open_ends: bool = False
 
@@ -224,7 +225,7 @@ def align(body: list[ArmTrack], hand: list[ArmTrack], n_body: int, n_hand: int,
     rate2 = min(s.fine_fps, max(body[0].fps, hand[0].fps))
     b2, h2 = _resampled(body, n_body, rate2), _resampled(hand, n_hand, rate2)
     n2, m2 = b2[0].n_frames, h2[0].n_frames
-    coarse_cols = path_to_columns(r1.path, len(f_body))
+    coarse_cols = _fit_warp(_soft_signs(b1, rate1, s), _soft_signs(h1, rate1, s), r1.path, len(f_body), rate1, s)
     fine_cols = np.interp(np.arange(n2) / rate2 * rate1, np.arange(len(f_body)), coarse_cols) * rate2 / rate1
     h2 = _palms_matched(b2, h2, np.clip(np.round(fine_cols), 0, m2 - 1).astype(np.int64))
     fb, fh = _pass2_features(b2, rate2, s), _pass2_features(h2, rate2, s)
@@ -263,27 +264,45 @@ def _pass2_cost(b2, h2, fb, fh, lo, hi, s: Settings) -> np.ndarray:
     return w * palm / (np.median(palm) + 1e-9) + (1 - w) * phases / (np.median(phases) + 1e-9)
 
 
-def _sharpness(fb: np.ndarray, fh: np.ndarray, cols: np.ndarray, rate: float) -> np.ndarray:
-    """How much worse each row's match gets when shifted by 33-130 ms: high where the features
-    pin the timing down, near zero where nothing moves."""
-    rows = np.arange(len(fb))
-    j = np.clip(np.round(cols).astype(np.int64), 0, len(fh) - 1)
-    base = np.sum((fb - fh[j]) ** 2, axis=1)
-    gain = np.zeros(len(fb))
+def _self_change(f: np.ndarray, rate: float) -> np.ndarray:
+    """How much each frame's features differ from those 33-133 ms around it, in the same clip."""
+    change = np.zeros(len(f))
     shifts = [max(1, int(round(t * rate))) for t in (0.033, 0.066, 0.133)]
     for k in shifts:
         for sign in (-1, 1):
-            jj = np.clip(j + sign * k, 0, len(fh) - 1)
-            gain += np.maximum(np.sum((fb[rows] - fh[jj]) ** 2, axis=1) - base, 0.0)
-    return gain / (2 * len(shifts))
+            idx = np.clip(np.arange(len(f)) + sign * k, 0, len(f) - 1)
+            change += np.sum((f - f[idx]) ** 2, axis=1)
+    return change / (2 * len(shifts))
+
+
+def _sharpness(fb: np.ndarray, fh: np.ndarray, cols: np.ndarray, rate: float) -> np.ndarray:
+    """How well a row's match is determined: both clips must be changing there (a still pose in
+    either clip matches a whole stretch of the other equally well). Judged from each clip alone,
+    so it is not fooled by the optimum always looking sharper than its neighbours."""
+    j = np.clip(np.round(cols).astype(np.int64), 0, len(fh) - 1)
+    return np.sqrt(_self_change(fb, rate) * _self_change(fh, rate)[j])
+
+
+def _subsample(fb: np.ndarray, fh: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """Each row's match moved to the vertex of the parabola through the costs one column either
+    side: a DTW path lives on whole samples, the true match rarely does."""
+    j = np.clip(np.round(columns).astype(np.int64), 1, len(fh) - 2)
+    c_minus, c0, c_plus = (np.sum((fb - fh[j + k]) ** 2, axis=1) for k in (-1, 0, 1))
+    curvature = c_minus - 2 * c0 + c_plus
+    delta = np.where(curvature > 1e-12, 0.5 * (c_minus - c_plus) / np.maximum(curvature, 1e-12), 0.0)
+    return j + np.clip(delta, -1.0, 1.0)
 
 
 def _fit_warp(fb, fh, path, n_rows, rate, s: Settings) -> np.ndarray:
-    columns = path_to_columns(path, n_rows)
+    """Smooth monotone warp (hand grid column per body grid row) through the confident part of a
+    DTW path; `fb`, `fh` are soft-sign features on this grid, which say where the clips move."""
+    columns = _subsample(fb, fh, path_to_columns(path, n_rows))
     confidence = _sharpness(fb, fh, columns, rate)
-    confidence = confidence / (confidence.mean() + 1e-12)
+    confidence = (confidence / (np.mean(confidence) + 1e-12)) ** 2
+    tempo = (path[-1, 1] - path[0, 1]) / max(path[-1, 0] - path[0, 0], 1)
     stiffness = s.stiffness * (rate / 60.0) ** 4  # second differences shrink with the rate squared
-    return smooth_monotone(confident_fit(columns, confidence ** 2, stiffness), 0)
+    fit = confident_fit(columns, confidence, stiffness, tempo, s.tempo_weight * (rate / 60.0) ** 2)
+    return smooth_monotone(fit, 0)
 
 
 def _to_body_frames(columns, path, n_rows, n_cols, rate, n_body, body_fps, s: Settings) -> np.ndarray:

@@ -60,20 +60,27 @@ def through_knots(warp: np.ndarray, knots: list[tuple[float, float, float]]) -> 
     return out
 
 
-def confident_fit(columns: np.ndarray, confidence: np.ndarray, stiffness: float) -> np.ndarray:
-    """Warp that follows `columns` where the match is well determined and bends smoothly (constant
-    tempo, in the limit) where it is not: a weighted Whittaker smoother,
-    argmin_w  sum c_i (w_i - columns_i)^2 + stiffness * sum (w_{i+1} - 2 w_i + w_{i-1})^2.
+def confident_fit(columns: np.ndarray, confidence: np.ndarray, stiffness: float,
+                  tempo: float | None = None, tempo_weight: float = 0.0) -> np.ndarray:
+    """Warp that follows `columns` where the match is well determined and bends smoothly where it
+    is not: a weighted Whittaker smoother,
+    argmin_w  sum c_i (w_i - columns_i)^2 + stiffness sum (w_{i+1} - 2 w_i + w_{i-1})^2
+                                           + tempo_weight sum (w_{i+1} - w_i - tempo)^2.
 
     Still or featureless stretches (a pose held in both clips, a quiet lead-in) then take their
-    tempo from the confident matches around them instead of from noise."""
+    tempo from the confident matches around them, and far from any, the clips' mean tempo."""
     from scipy.sparse import diags
     from scipy.sparse.linalg import spsolve
 
     n = len(columns)
     if n < 4:
         return columns.astype(float)
-    c = np.maximum(confidence.astype(float), 1e-6)
+    c = np.maximum(confidence.astype(float), 1e-9)
     second = diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(n - 2, n))
     system = diags(c) + stiffness * (second.T @ second)
-    return spsolve(system.tocsc(), c * columns)
+    rhs = c * columns
+    if tempo is not None and tempo_weight > 0:
+        first = diags([-1.0, 1.0], [0, 1], shape=(n - 1, n))
+        system = system + tempo_weight * (first.T @ first)
+        rhs = rhs + tempo_weight * (first.T @ np.full(n - 1, tempo))
+    return spsolve(system.tocsc(), rhs)
