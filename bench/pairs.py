@@ -5,7 +5,7 @@ its finger motion removed (and a hold of its own); the hand clip is a *different
 same gesture: a nonlinear monotone time warp (local tempo 0.5x-2x, a hold where the body has none),
 arm joint angles scaled in amplitude (0.6x-1.5x about their mean), a gesture never repeated exactly
 (smooth angle perturbations), no locomotion and a nearly still torso, a rig with calibration offsets
-of its own (rotated joint frames, other bone lengths and units), marker noise, 120 fps, a capture
+of its own (a rotated forearm frame, a wrist offset, other bone lengths and units), marker noise, 120 fps, a capture
 frame rotated and moved, and extra lead-in and lead-out. Only the forearm, hand and fingers are kept,
 under a root of their own.
 
@@ -228,7 +228,6 @@ def _hand_session(rng, src, rot, s_hand, arms, hard, settings, knobs) -> Motion:
     order = "XZY"  # another channel order than the body's
     for side, arm in arms.items():
         calib_f = Rotation.from_rotvec(rng.normal(0, np.radians(10), 3))
-        calib_h = Rotation.from_rotvec(rng.normal(0, np.radians(10), 3))
         wrist_offset = Rotation.from_rotvec(rng.normal(0, np.radians(3 if hard else 1), 3))
         fa = arm.forearm
         fa_rot = capture * Rotation.from_quat(grot[:, fa]) * calib_f
@@ -239,7 +238,7 @@ def _hand_session(rng, src, rot, s_hand, arms, hard, settings, knobs) -> Motion:
                              ["Xposition", "Yposition", "Zposition"] + [f"{ax}rotation" for ax in order]))
         columns.append(np.hstack([fa_pos, euler_from_quat(fa_rot.as_quat(), order, None)]))
         hand_offset = calib_f.inv().apply(src.joints[arm.hand].offset) * units * bone
-        hand_local = calib_f.inv() * Rotation.from_quat(q[:, arm.hand]) * wrist_offset * calib_h
+        hand_local = calib_f.inv() * Rotation.from_quat(q[:, arm.hand]) * wrist_offset
         hand_index = len(joints)
         joints.append(_joint(src.joints[arm.hand].name, fa_index, hand_offset, [f"{ax}rotation" for ax in order]))
         columns.append(euler_from_quat(hand_local.as_quat(), order, None))
@@ -249,9 +248,6 @@ def _hand_session(rng, src, rot, s_hand, arms, hard, settings, knobs) -> Motion:
             parent = new_index[sj.parent]
             offset = sj.offset * units * bone
             local = Rotation.from_quat(q[:, j])
-            if sj.parent == arm.hand:
-                offset = calib_h.inv().apply(offset)
-                local = calib_h.inv() * local
             end = None if sj.end_site is None else sj.end_site * units * bone
             new_index[j] = len(joints)
             joints.append(_joint(sj.name, parent, offset, [f"{ax}rotation" for ax in order], end))
