@@ -222,6 +222,22 @@ def test_graft_scale_follows_the_body_hand(clip):
     assert out.joints[out.joint_index("Hand_R")].end_site is None
 
 
+def test_explicit_alignment_replaces_the_palm_frames(clip):
+    body = clip(BANDAI_WAVE)
+    hand = clip(MANIP["left"], 300)
+    arm, harm = find_arm(body, "left"), find_arm(hand, "left")
+    frames = np.linspace(0, 299, body.n_frames)
+    turn = Rotation.from_euler("ZYX", [30.0, -20.0, 10.0], degrees=True).as_matrix()
+    out = splice_hand(body, hand, arm, harm, frames, align=turn)
+    s = hand_clip_palm_frame(hand, harm.hand, harm.finger_chains, "left").reflection
+    scale = 0.41 * np.linalg.norm(body.joints[arm.hand].offset) / hand_clip_palm_frame(
+        hand, harm.hand, harm.finger_chains, "left").length
+    got = out.joints[out.joint_index("Hand_L_INDEX_MCP")].offset
+    assert np.allclose(got, scale * turn @ s @ hand.joints[hand.joint_index("INDEX_MCP")].offset)
+    with pytest.raises(OptionsError):
+        splice_hand(body, hand, arm, harm, frames, align=np.diag([1.0, 1.0, -1.0]))
+
+
 # ---------------------------------------------------------------- mapping
 
 

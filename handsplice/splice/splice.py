@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from handsplice.errors import HandspliceError, OptionsError
+from handsplice.errors import HandspliceError, JointRoleError, OptionsError
 from handsplice.motion.kinematics import local_rotations, rotation_columns
 from handsplice.motion.roles import FINGERS, finger_label
 from handsplice.motion.skeleton import Motion
@@ -40,14 +40,19 @@ MIN_MAPPED_FINGERS = 3  # long fingers a body hand needs to be mapped onto inste
 
 
 def splice_hand(body: Motion, hand: Motion, body_arm, hand_arm, hand_frames: np.ndarray,
-                wrist: str = "body", out: Motion | None = None) -> Motion:
+                wrist: str = "body", out: Motion | None = None, *,
+                align: np.ndarray | None = None) -> Motion:
     """The body clip with one hand's fingers from `hand`, showing hand frame `hand_frames[i]`
     (fractional, the hand clip's own numbering) at body frame i.
 
     body_arm / hand_arm: roles (handsplice.motion.roles.ArmRoles) in `body` and `hand`.
     wrist: 'body' keeps the body's wrist; 'hand' takes the hand clip's wrist rotation relative to
     its forearm (the hand clip must have one); 'blend' is halfway between the two.
-    out: a previous splice_hand result for this body (the other side), to add this side to."""
+    out: a previous splice_hand result for this body (the other side), to add this side to.
+    align: (3, 3) rotation from the hand clip's wrist frame (reflected, for a mirrored clip) to
+    the body's hand frame, replacing the one the palm frames give (palm.py), e.g. one estimated
+    from the aligned wrist orientations when the rigs' hand frames differ in a way rest geometry
+    cannot show (finger roots on the wrist, as in CMU)."""
     if wrist not in WRIST_MODES:
         raise OptionsError(f"wrist must be one of {', '.join(WRIST_MODES)}, got {wrist!r}", code="wrist_invalid")
     frames = np.asarray(hand_frames, dtype=np.float64)
@@ -63,6 +68,9 @@ def splice_hand(body: Motion, hand: Motion, body_arm, hand_arm, hand_frames: np.
         raise OptionsError(f"wrist={wrist!r} takes the hand clip's wrist relative to its forearm, but "
                            f"{hand.name!r} has no forearm above {hand.joints[hand_arm.hand].name}; "
                            "use wrist='body'", code="wrist_needs_forearm")
+    if body_arm.forearm is None:
+        raise JointRoleError(f"the body clip has no forearm above {body.joints[body_arm.hand].name}: "
+                             "the hand's size and palm side are read from it", code="joint_roles_not_found")
     work = _working_copy(body, out)
     idx = {i: work.joint_index(body.joints[i].name) for i in _arm_joints(body, body_arm)}
     b_hand, b_fore = idx[body_arm.hand], idx[body_arm.forearm]
@@ -79,7 +87,7 @@ def splice_hand(body: Motion, hand: Motion, body_arm, hand_arm, hand_frames: np.
     start_frame = int(np.clip(np.rint(frames[0]), 0, hand.n_frames - 1))
 
     b_frame = body_palm_frame(work, b_fore, b_hand, b_chains, body_arm.side)
-    a = alignment(b_frame, h_frame)
+    a = alignment(b_frame, h_frame) if align is None else _rotation_matrix(align)
     if not needs_graft(body_arm, hand_arm):
         _map_fingers(work, b_hand, b_chains, b_frame, hand, hand_arm, h_frame, local, a, start_frame)
     else:
@@ -113,6 +121,13 @@ def graft_parent(body: Motion, hand: int, chains: dict[str, list[int]]) -> int:
              and len(c) >= 2 and body.joints[c[0]].parent == hand
              and np.linalg.norm(body.joints[c[0]].offset) < 1e-6 * scale]
     return palms[0] if len(palms) == 1 else hand
+
+
+def _rotation_matrix(m) -> np.ndarray:
+    m = np.asarray(m, dtype=np.float64)
+    if m.shape != (3, 3) or not np.allclose(m @ m.T, np.eye(3), atol=1e-6) or np.linalg.det(m) < 0:
+        raise OptionsError("align must be a 3x3 rotation matrix", code="align_invalid")
+    return m
 
 
 def _working_copy(body: Motion, out: Motion | None) -> Motion:
