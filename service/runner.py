@@ -27,8 +27,7 @@ from service.settings import get_settings
 
 log = logging.getLogger("handsplice.serve")
 
-WARM_GRACE_S = 10.0  # workers may finish the job at hand
-COLD_GRACE_S = 5.0  # then RQ kills the work horses
+COLD_GRACE_S = 5.0  # after the warm grace, RQ kills the work horses; then we kill what is left
 
 
 class EmbeddedRedis:
@@ -69,10 +68,11 @@ def _die_with_parent() -> None:
         pass
 
 
-def _stop_workers(proc: subprocess.Popen) -> None:
+def _stop_workers(proc: subprocess.Popen, warm_grace_s: float) -> None:
+    """First SIGTERM: RQ's warm shutdown (finish the job); second: cold (kill the horse)."""
     if proc.poll() is not None:
         return
-    for sig, grace in ((signal.SIGTERM, WARM_GRACE_S), (signal.SIGTERM, COLD_GRACE_S)):
+    for sig, grace in ((signal.SIGTERM, warm_grace_s), (signal.SIGTERM, COLD_GRACE_S)):
         try:
             proc.send_signal(sig)
             proc.wait(timeout=grace)
@@ -132,7 +132,7 @@ def serve(host: str = "127.0.0.1", port: int = 8000, workers: int = 2) -> int:
         ok = server.started
     finally:
         if worker_proc is not None:
-            _stop_workers(worker_proc)
+            _stop_workers(worker_proc, settings.shutdown_grace_s)
         if embedded is not None:
             embedded.stop()
     print("handsplice stopped", flush=True)

@@ -25,6 +25,7 @@ class Settings(BaseSettings):
     job_timeout_s: int = Field(1800, gt=0, description="A job running longer than this is stopped and fails with `timeout`.")
     retries: int = Field(3, ge=0, description="Retries of a job that failed for a transient reason (never for bad input).")
     retry_backoff_s: list[int] = Field([10, 60, 300], description="Wait before retry 1, 2, 3… (JSON list; the last repeats).")
+    shutdown_grace_s: float = Field(10.0, ge=0, description="`handsplice serve` on Ctrl-C/SIGTERM: how long workers may finish their job before it is stopped.")
     api_token: str | None = Field(None, description="If set, /v1 requires `Authorization: Bearer <token>`.")
     log_level: str = Field("info", description="Log level of API and workers.")
 

@@ -1,0 +1,87 @@
+"""`handsplice serve` with no REDIS_URL: embedded Redis, API and workers start, serve a job,
+clean up on the retention schedule, and all stop on SIGTERM or Ctrl-C (SIGINT) leaving no process."""
+
+from __future__ import annotations
+
+import os
+import re
+import select
+import signal
+import subprocess
+import sys
+import time
+
+import httpx
+import psutil
+import pytest
+
+from conftest import REPO, free_port, service_env, wait_until
+
+
+def start(tmp_path, **extra):
+    env = {k: v for k, v in service_env("", tmp_path / "data", "handsplice", **extra).items() if k != "REDIS_URL"}
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "service", "--port", str(port), "--workers", "1"], env=env, cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    banner, deadline = "", time.monotonic() + 90
+    while "stop with Ctrl-C" not in banner:
+        assert proc.poll() is None, banner
+        assert time.monotonic() < deadline, f"no banner in 90 s:\n{banner}"
+        if select.select([proc.stdout], [], [], 1)[0]:
+            banner += proc.stdout.readline()
+    assert f"listening on http://127.0.0.1:{port}" in banner
+    redis_pid = int(re.search(r"redis-server pid (\d+)", banner).group(1))
+    return proc, f"http://127.0.0.1:{port}", redis_pid
+
+
+def family(proc, redis_pid) -> list[psutil.Process]:
+    return [psutil.Process(proc.pid), *psutil.Process(proc.pid).children(recursive=True), psutil.Process(redis_pid)]
+
+
+def assert_all_gone(procs, proc, timeout=40):
+    proc.wait(timeout)
+    assert proc.returncode == 0, proc.stdout.read()
+    _, alive = psutil.wait_procs(procs, timeout=5)
+    assert not alive, f"left running: {[(p.pid, p.cmdline()) for p in alive]}"
+
+
+def test_embedded_serves_a_job_cleans_up_and_stops_on_sigterm(tmp_path, mocap_dir):
+    proc, url, redis_pid = start(tmp_path, retention_s=2, cleanup_interval_s=0.5)
+    try:
+        wait_until(lambda: httpx.get(f"{url}/readyz").status_code == 200, 90, "readyz")
+        procs = family(proc, redis_pid)
+        assert len(procs) >= 4  # serve, worker, its scheduler, redis-server
+        body, hand = "body_bandai_dataset-2_wave-right-hand_normal_001.bvh", "hand_leap_jaanga_gesture-typing.bvh"
+        r = httpx.post(f"{url}/v1/jobs", files={"body": (body, (mocap_dir / body).read_bytes()),
+                                                "hand": (hand, (mocap_dir / hand).read_bytes()),
+                                                "options": (None, '{"side": "right"}')})
+        assert r.status_code == 202, r.text
+        job = url + r.json()["links"]["self"]
+        wait_until(lambda: httpx.get(job).json()["status"] == "succeeded", 120, "the job")
+        # Retention 2 s, cleanup every 0.5 s: the API's own loop deletes it.
+        wait_until(lambda: httpx.get(job).status_code == 404, 15, "retention cleanup")
+        assert not (tmp_path / "data" / "blobs" / r.json()["id"]).exists()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+    assert_all_gone(procs, proc)
+    assert (tmp_path / "data" / "redis" / "handsplice.rdb").exists()  # Redis persisted on the way out
+
+
+def test_ctrl_c_stops_everything_even_mid_job(tmp_path, mocap_dir):
+    from test_service_e2e import long_body
+
+    proc, url, redis_pid = start(tmp_path, shutdown_grace_s=1)
+    try:
+        wait_until(lambda: httpx.get(f"{url}/readyz").status_code == 200, 90, "readyz")
+        procs = family(proc, redis_pid)
+        hand = "hand_manipnet_cube_med2_rightHand.bvh"
+        r = httpx.post(f"{url}/v1/jobs", files={"body": ("long.bvh", long_body(mocap_dir, repeats=8)),
+                                                "hand": (hand, (mocap_dir / hand).read_bytes()),
+                                                "options": (None, '{"side": "right", "endpoints": "open"}')},
+                       timeout=60)
+        job = url + r.json()["links"]["self"]
+        wait_until(lambda: httpx.get(job).json()["status"] == "running", 60, "the job to start", 0.05)
+        procs = family(proc, redis_pid)  # now with the work horse
+    finally:
+        proc.send_signal(signal.SIGINT)
+    assert_all_gone(procs, proc)
