@@ -27,7 +27,7 @@ def commands() -> list[list[str]]:
     found = exec_form(DOCKERFILE, "CMD") + exec_form(COMPOSE, "command") + exec_form(COMPOSE, "test")
     found += [json.loads(m) for m in re.findall(r"CMD (\[.*\])", DOCKERFILE.split("HEALTHCHECK", 1)[1])]
     assert len(found) >= 6
-    return found
+    return [c[1:] if c[0] == "CMD" else c for c in found]  # compose healthchecks: ["CMD", ...]
 
 
 def run_help(cmd: list[str]) -> subprocess.CompletedProcess:
