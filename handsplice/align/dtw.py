@@ -1,10 +1,14 @@
 """Banded DTW with symmetric1 steps, in numba.
 
 Rows i are body frames (n), columns j hand frames (m). A band (lo, hi) lets row i use columns
-lo[i] <= j < hi[i]. Everything lives packed row after row (cell (i, j) at offs[i] + j - lo[i],
-offs = cumulative row widths), so memory is O(cells in band), never O(n*m): long takes under a
-narrow band cost megabytes, not gigabytes. Local costs are computed one row at a time from the
-feature arrays into a scratch row, so no cost matrix exists unless a caller asks for one.
+lo[i] <= j < hi[i]. Per-cell data lives packed row after row (cell (i, j) at offs[i] + j - lo[i],
+offs = cumulative row widths), so memory is O(cells in band), never O(n*m), and only one byte per
+cell: the step each cell took. Accumulated costs live in a ring of five rows, local costs are
+computed a few rows at a time from the feature arrays, so no cost matrix exists unless a caller
+asks for one. Long takes under a narrow band cost megabytes, not gigabytes.
+
+Speed (bench/kernels.py): four rows advance together as a wavefront, so four independent min+add
+chains overlap; l1 over ternary signs (pass 1) compares bit-packed signs with XOR + popcount.
 
 Recurrence (symmetric1): D[i, j] = c[i, j] + min(D[i-1, j], D[i, j-1], D[i-1, j-1]).
 Fixed ends: the path runs from (0, 0) to (n-1, m-1). open_begin: it may start at any column of
@@ -17,11 +21,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import intrinsic
 
 from handsplice.errors import ConstraintError
 
 METRICS = {"sqeuclidean": 0, "euclidean": 1, "l1": 2, "quat_angle": 3}
+_ROWS = 4  # rows per wavefront step (1: plain row-major, the benchmarks' reference)
 
 
 @dataclass(frozen=True)
@@ -74,6 +80,26 @@ def unpack_band(packed: np.ndarray, lo: np.ndarray, hi: np.ndarray, m: int, fill
 
 # ---------------------------------------------------------------------------------------------
 # kernels
+#
+# The forward pass keeps only a ring of _RING rows of accumulated cost (the rows a step reads
+# or writes) and one byte per band cell: which predecessor each cell took (0 diagonal, 1
+# vertical, 2 horizontal, 3 start), with the same ties as reading D back would break them
+# (diagonal, then vertical, then horizontal). An 8-byte D per cell would cost 8x the memory and,
+# on large bands, about 1 ns per cell of page faults alone.
+
+_RING = 5  # rows i-1 .. i+3 of a wavefront step
+_DIAG, _UP, _LEFT, _START = 0, 1, 2, 3
+
+
+@intrinsic
+def _popcount(typingctx, x):
+    """LLVM's ctpop (one popcnt / vpopcntq instruction), which numba does not expose."""
+    if not isinstance(x, types.Integer):
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.ctpop(args[0])
+    return x(x), codegen
 
 
 @njit(cache=True, nogil=True)
@@ -107,12 +133,40 @@ def _row_cost(x, yt, i, jlo, jhi, metric, out):
             for k in range(w):
                 out[k] += abs(xv - yr[k])
     else:  # sqeuclidean, euclidean
-        xv = x[i, 0]
-        yr = yt[0, jlo:jhi]
-        for k in range(w):
-            e = xv - yr[k]
-            out[k] = e * e
-        for t in range(1, d):
+        if d >= 4:
+            xa, xb, xc, xd = x[i, 0], x[i, 1], x[i, 2], x[i, 3]
+            ya, yb, yc, yd = yt[0, jlo:jhi], yt[1, jlo:jhi], yt[2, jlo:jhi], yt[3, jlo:jhi]
+            for k in range(w):
+                e = xa - ya[k]
+                acc = e * e
+                e = xb - yb[k]
+                acc += e * e
+                e = xc - yc[k]
+                acc += e * e
+                e = xd - yd[k]
+                out[k] = acc + e * e
+            t = 4
+        else:
+            xv = x[i, 0]
+            yr = yt[0, jlo:jhi]
+            for k in range(w):
+                e = xv - yr[k]
+                out[k] = e * e
+            t = 1
+        while t + 4 <= d:  # four dimensions per pass over out (same order of additions)
+            xa, xb, xc, xd = x[i, t], x[i, t + 1], x[i, t + 2], x[i, t + 3]
+            ya, yb, yc, yd = yt[t, jlo:jhi], yt[t + 1, jlo:jhi], yt[t + 2, jlo:jhi], yt[t + 3, jlo:jhi]
+            for k in range(w):
+                e = xa - ya[k]
+                acc = out[k] + e * e
+                e = xb - yb[k]
+                acc += e * e
+                e = xc - yc[k]
+                acc += e * e
+                e = xd - yd[k]
+                out[k] = acc + e * e
+            t += 4
+        for t in range(t, d):
             xv = x[i, t]
             yr = yt[t, jlo:jhi]
             for k in range(w):
@@ -124,73 +178,219 @@ def _row_cost(x, yt, i, jlo, jhi, metric, out):
 
 
 @njit(cache=True, nogil=True)
-def _edge_cell(D, po, pl, ph, j, left):
-    """min over the three predecessors of (i, j) when some may lie outside row i-1's band."""
-    best = left
-    if pl <= j < ph:
-        v = D[po + j - pl]
-        if v < best:
-            best = v
-    if pl <= j - 1 < ph:
-        v = D[po + j - 1 - pl]
-        if v < best:
-            best = v
-    return best
+def _row_cost_bits(xb, ybt, i, jlo, jhi, out):
+    """l1 between ternary signs packed as bits (a positive and a negative plane per value):
+    |a - b| = [pos bits differ] + [neg bits differ], so one XOR + popcount per 64 bits. The sums
+    are small integers, hence exactly the float l1 of the unpacked signs."""
+    w = jhi - jlo
+    xv = xb[i, 0]
+    yr = ybt[0, jlo:jhi]
+    for k in range(w):
+        out[k] = np.float64(_popcount(xv ^ yr[k]))
+    for t in range(1, xb.shape[1]):
+        xv = xb[i, t]
+        yr = ybt[t, jlo:jhi]
+        for k in range(w):
+            out[k] += np.float64(_popcount(xv ^ yr[k]))
 
 
 @njit(cache=True, nogil=True)
-def _dp_row(D, offs, lo, hi, i, crow, open_begin):
-    """Fill row i of the packed accumulated cost D, given its local costs crow."""
-    o = offs[i]
+def _pick(u, g, left):
+    """Cheapest predecessor and its direction; ties: diagonal, then vertical, then horizontal.
+    The value is two plain mins (the latency chain); the direction is read off it by equality,
+    which keeps the compares off that chain."""
+    ug = u if u < g else g
+    best = left if left < ug else ug
+    # arithmetic, not branches (ties are data-dependent); best <= g, u, so '>' means '!='
+    ng = np.int64(g > best)
+    step = ng + (ng & np.int64(u > best))  # 0 diagonal, 1 vertical, 2 horizontal
+    return best, step
+
+
+@njit(cache=True, nogil=True)
+def _first_row(R, dirs, offs, lo, crow, open_begin):
+    """Row 0: D[0, j] = c + D[0, j-1] from a virtual 0 before the start (fixed: only if
+    lo[0] == 0); open begin may also start afresh at any column: c + min(D[0, j-1], 0)."""
+    cur = R[0]
+    left = 0.0 if (open_begin or lo[0] == 0) else np.inf
+    for k in range(offs[1]):
+        # the path came from the left unless it starts here (or, open begin, starting afresh
+        # was no dearer than the left cell)
+        dirs[k] = _LEFT if k > 0 and (not open_begin or left < 0.0) else _START
+        if open_begin and left > 0.0:
+            left = 0.0
+        left = crow[k] + left
+        cur[k] = left
+
+
+@njit(cache=True, nogil=True)
+def _row_span(R, dirs, offs, lo, hi, i, crow, j0, j1, left):
+    """Columns [j0, j1) of row i >= 1 from local costs crow (crow[0] is column lo[i]);
+    `left` is D[i, j0 - 1] (inf outside the band). Returns D[i, j1 - 1]."""
+    cur = R[i % _RING]
+    prv = R[(i - 1) % _RING]
+    dr = dirs[offs[i]:offs[i + 1]]
     rl = lo[i]
-    rh = hi[i]
-    if i == 0:
-        # D[0, j] = c + D[0, j-1] from a virtual 0 before the start (fixed: only if lo[0] == 0);
-        # open begin may also start afresh at any column: c + min(D[0, j-1], 0).
-        left = 0.0 if (open_begin or rl == 0) else np.inf
-        for j in range(rl, rh):
-            if open_begin and left > 0.0:
-                left = 0.0
-            left = crow[j - rl] + left
-            D[o + j - rl] = left
-        return
-    po = offs[i - 1]
     pl = lo[i - 1]
     ph = hi[i - 1]
-    a = max(rl, pl + 1)  # [a, b): all three predecessors inside the band
-    b = min(rh, ph)
-    left = np.inf
-    for j in range(rl, min(a, rh)):
-        left = crow[j - rl] + _edge_cell(D, po, pl, ph, j, left)
-        D[o + j - rl] = left
+    a = max(j0, pl + 1)  # [a, b): all three predecessors inside the band
+    b = min(j1, ph)
+    for j in range(j0, min(a, j1)):
+        left = _edge_cell(prv, pl, ph, j, left, crow, cur, dr, rl)
     if b > a:  # the hot loop; zero-based slices keep index fix-ups out of it
-        prev = D[po + a - 1 - pl:po + b - pl]  # row i-1, columns a-1 .. b-1
-        cur = D[o + a - rl:o + b - rl]
+        prev = prv[a - 1 - pl:b - pl]  # row i-1, columns a-1 .. b-1
+        out = cur[a - rl:b - rl]
         c = crow[a - rl:b - rl]
+        st = dr[a - rl:b - rl]
         for k in range(b - a):
-            u = prev[k + 1]
-            g = prev[k]
-            best = u if u < g else g
-            if left < best:
-                best = left
+            best, step = _pick(prev[k + 1], prev[k], left)
             left = c[k] + best
-            cur[k] = left
-    for j in range(max(a, b), rh):
-        left = crow[j - rl] + _edge_cell(D, po, pl, ph, j, left)
-        D[o + j - rl] = left
+            out[k] = left
+            st[k] = step
+    for j in range(max(a, b, j0), j1):
+        left = _edge_cell(prv, pl, ph, j, left, crow, cur, dr, rl)
+    return left
 
 
 @njit(cache=True, nogil=True)
-def _forward_features(x, yt, lo, hi, offs, metric, open_begin, D, buf):
-    for i in range(lo.shape[0]):
-        _row_cost(x, yt, i, lo[i], hi[i], metric, buf)
-        _dp_row(D, offs, lo, hi, i, buf, open_begin)
+def _edge_cell(prv, pl, ph, j, left, crow, cur, dr, rl):
+    """A cell some of whose predecessors may lie outside row i-1's band."""
+    g = prv[j - 1 - pl] if pl <= j - 1 < ph else np.inf
+    u = prv[j - pl] if pl <= j < ph else np.inf
+    best, step = _pick(u, g, left)
+    left = crow[j - rl] + best
+    cur[j - rl] = left
+    dr[j - rl] = step
+    return left
 
 
 @njit(cache=True, nogil=True)
-def _forward_packed(cost, lo, hi, offs, open_begin, D):
-    for i in range(lo.shape[0]):
-        _dp_row(D, offs, lo, hi, i, cost[offs[i]:offs[i + 1]], open_begin)
+def _rows4(R, dirs, offs, lo, hi, i, c0, c1, c2, c3):
+    """Rows i .. i+3 (i >= 1) as a wavefront: step k fills column t0 + k - r of row i + r, so
+    four independent min+add chains overlap instead of one waiting on its own latency; each row
+    hands its two latest values to the row below in registers. Columns outside the common
+    interior [t0, t1) (band edges) go through _row_span, in an order that respects dependencies."""
+    t0 = 0
+    t1 = 1 << 62
+    for r in range(4):
+        t0 = max(t0, max(lo[i + r], lo[i + r - 1] + 1) + r)
+        t1 = min(t1, min(hi[i + r], hi[i + r - 1]) + r)
+    if t1 - t0 < 16:  # no room for a wavefront: row by row
+        for r in range(4):
+            c = c0 if r == 0 else c1 if r == 1 else c2 if r == 2 else c3
+            _row_span(R, dirs, offs, lo, hi, i + r, c, lo[i + r], hi[i + r], np.inf)
+        return
+    # prologue: row r up to column t0 - r - 1
+    l0 = _row_span(R, dirs, offs, lo, hi, i, c0, lo[i], t0, np.inf)
+    l1 = _row_span(R, dirs, offs, lo, hi, i + 1, c1, lo[i + 1], t0 - 1, np.inf)
+    l2 = _row_span(R, dirs, offs, lo, hi, i + 2, c2, lo[i + 2], t0 - 2, np.inf)
+    l3 = _row_span(R, dirs, offs, lo, hi, i + 3, c3, lo[i + 3], t0 - 3, np.inf)
+    r0, r1, r2, r3 = lo[i], lo[i + 1], lo[i + 2], lo[i + 3]
+    q0, q1, q2, q3 = R[i % _RING], R[(i + 1) % _RING], R[(i + 2) % _RING], R[(i + 3) % _RING]
+    g0 = q0[t0 - 2 - r0]  # diagonal predecessors of the row below's first wavefront cell
+    g1 = q1[t0 - 3 - r1]
+    g2 = q2[t0 - 4 - r2]
+    pl = lo[i - 1]
+    prev = R[(i - 1) % _RING][t0 - 1 - pl:t1 - pl]  # row i-1, columns t0-1 .. t1-1
+    d3 = q3[t0 - 3 - r3:t1 - 3 - r3]  # rows 0-2 pass their values on in registers only
+    e0, e1, e2, e3 = c0[t0 - r0:t1 - r0], c1[t0 - 1 - r1:t1 - 1 - r1], c2[t0 - 2 - r2:t1 - 2 - r2], c3[t0 - 3 - r3:t1 - 3 - r3]
+    s0 = dirs[offs[i] + t0 - r0:offs[i] + t1 - r0]
+    s1 = dirs[offs[i + 1] + t0 - 1 - r1:offs[i + 1] + t1 - 1 - r1]
+    s2 = dirs[offs[i + 2] + t0 - 2 - r2:offs[i + 2] + t1 - 2 - r2]
+    s3 = dirs[offs[i + 3] + t0 - 3 - r3:offs[i + 3] + t1 - 3 - r3]
+    for k in range(t1 - t0):
+        b3, k3 = _pick(l2, g2, l3)
+        b2, k2 = _pick(l1, g1, l2)
+        b1, k1 = _pick(l0, g0, l1)
+        b0, k0 = _pick(prev[k + 1], prev[k], l0)
+        g2 = l2
+        g1 = l1
+        g0 = l0
+        l3 = e3[k] + b3
+        l2 = e2[k] + b2
+        l1 = e1[k] + b1
+        l0 = e0[k] + b0
+        d3[k] = l3
+        s0[k] = k0
+        s1[k] = k1
+        s2[k] = k2
+        s3[k] = k3
+    # the two last wavefront values of rows 0-2, which their epilogues and the rows below read
+    q0[t1 - 1 - r0], q0[t1 - 2 - r0] = l0, g0
+    q1[t1 - 2 - r1], q1[t1 - 3 - r1] = l1, g1
+    q2[t1 - 3 - r2], q2[t1 - 4 - r2] = l2, g2
+    # epilogue, top row first: row r from column t1 - r on
+    _row_span(R, dirs, offs, lo, hi, i, c0, t1, hi[i], l0)
+    _row_span(R, dirs, offs, lo, hi, i + 1, c1, t1 - 1, hi[i + 1], l1)
+    _row_span(R, dirs, offs, lo, hi, i + 2, c2, t1 - 2, hi[i + 2], l2)
+    _row_span(R, dirs, offs, lo, hi, i + 3, c3, t1 - 3, hi[i + 3], l3)
+
+
+@njit(cache=True, nogil=True)
+def _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin):
+    """DP of rows i .. i+g-1 (g = 1 or 4) from their local costs buf[0 .. g-1]. rowmin (length n,
+    or empty to skip) receives each row's minimum, for error messages only."""
+    if i == 0:
+        _first_row(R, dirs, offs, lo, buf[0], open_begin)
+    elif g == 4:
+        _rows4(R, dirs, offs, lo, hi, i, buf[0], buf[1], buf[2], buf[3])
+    else:
+        _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
+    if rowmin.shape[0] == lo.shape[0]:
+        for r in range(g):
+            rowmin[i + r] = R[(i + r) % _RING][:offs[i + r + 1] - offs[i + r]].min()
+
+
+@njit(cache=True, nogil=True)
+def _group(i, n, rows):
+    """Rows in the step starting at row i: row 0 alone, then `rows` at a time while they fit."""
+    return 4 if rows == 4 and i > 0 and i + 4 <= n else 1
+
+
+@njit(cache=True, nogil=True)
+def _forward_features(x, yt, lo, hi, offs, metric, buf, open_begin, dirs, R, rows, rowmin):
+    """Forward pass from float features: local costs of a step's rows, then their DP."""
+    n = lo.shape[0]
+    i = 0
+    while i < n:
+        g = _group(i, n, rows)
+        for r in range(g):
+            _row_cost(x, yt, i + r, lo[i + r], hi[i + r], metric, buf[r])
+        _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin)
+        i += g
+
+
+@njit(cache=True, nogil=True)
+def _forward_bits(xb, ybt, lo, hi, offs, buf, open_begin, dirs, R, rows, rowmin):
+    """Forward pass from bit-packed ternary signs (l1)."""
+    n = lo.shape[0]
+    i = 0
+    while i < n:
+        g = _group(i, n, rows)
+        for r in range(g):
+            _row_cost_bits(xb, ybt, i + r, lo[i + r], hi[i + r], buf[r])
+        _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin)
+        i += g
+
+
+@njit(cache=True, nogil=True)
+def _forward_packed(cost, lo, hi, offs, open_begin, dirs, R, rows, rowmin):
+    """Forward pass over caller-supplied packed local costs (rows are views, no copies)."""
+    n = lo.shape[0]
+    i = 0
+    while i < n:
+        g = _group(i, n, rows)
+        if g == 4:
+            _rows4(R, dirs, offs, lo, hi, i, cost[offs[i]:offs[i + 1]], cost[offs[i + 1]:offs[i + 2]],
+                   cost[offs[i + 2]:offs[i + 3]], cost[offs[i + 3]:offs[i + 4]])
+        elif i == 0:
+            _first_row(R, dirs, offs, lo, cost[offs[0]:offs[1]], open_begin)
+        else:
+            _row_span(R, dirs, offs, lo, hi, i, cost[offs[i]:offs[i + 1]], lo[i], hi[i], np.inf)
+        if rowmin.shape[0] == n:
+            for r in range(g):
+                rowmin[i + r] = R[(i + r) % _RING][:offs[i + r + 1] - offs[i + r]].min()
+        i += g
 
 
 @njit(cache=True, nogil=True)
@@ -200,9 +400,8 @@ def _band_cost(x, yt, lo, hi, offs, metric, out):
 
 
 @njit(cache=True, nogil=True)
-def _backtrack(D, offs, lo, hi, jend, open_begin):
-    """Walk back from (n-1, jend) to the start along the cheapest predecessor (ties: diagonal,
-    then vertical, then horizontal), reading D only: no direction matrix is stored."""
+def _backtrack(dirs, offs, lo, jend):
+    """Follow the stored directions back from (n-1, jend) to the start."""
     n = lo.shape[0]
     path = np.empty((n + jend + 1, 2), np.int64)
     i = n - 1
@@ -212,29 +411,13 @@ def _backtrack(D, offs, lo, hi, jend, open_begin):
         path[k, 0] = i
         path[k, 1] = j
         k += 1
-        if i == 0:
-            if j > lo[0]:
-                # fixed begin: row 0 is only reached from its left; open begin: from the left
-                # only where that was cheaper than starting afresh (mirrors _dp_row)
-                if not open_begin or D[offs[0] + j - 1 - lo[0]] < 0.0:
-                    j -= 1
-                    continue
+        step = dirs[offs[i] + j - lo[i]]
+        if step == _START:
             break
-        pl = lo[i - 1]
-        ph = hi[i - 1]
-        g = np.inf
-        u = np.inf
-        lf = np.inf
-        if pl <= j - 1 < ph:
-            g = D[offs[i - 1] + j - 1 - pl]
-        if pl <= j < ph:
-            u = D[offs[i - 1] + j - pl]
-        if j - 1 >= lo[i]:
-            lf = D[offs[i] + j - 1 - lo[i]]
-        if g <= u and g <= lf:
+        if step == _DIAG:
             i -= 1
             j -= 1
-        elif u <= lf:
+        elif step == _UP:
             i -= 1
         else:
             j -= 1
@@ -285,26 +468,44 @@ def band_cost(x, y, lo, hi, metric: str = "sqeuclidean") -> np.ndarray:
     return out
 
 
-def _finish(D, offs, lo, hi, m, open_begin, open_end) -> DTWResult:
+def _signs_bits(a: np.ndarray) -> np.ndarray | None:
+    """(n, w) uint64 bit planes (positive, negative) of ternary signs, or None when a holds any
+    other value (then l1 runs on floats)."""
+    pos, neg = a == 1.0, a == -1.0
+    if not (pos | neg | (a == 0.0)).all():
+        return None
+    bits = np.packbits(np.hstack([pos, neg]), axis=1, bitorder="little")
+    words = -(-bits.shape[1] // 8)
+    bits = np.pad(bits, ((0, 0), (0, 8 * words - bits.shape[1])))
+    return np.ascontiguousarray(bits).view(np.uint64)
+
+
+def _run(forward, args: tuple, lo, hi, offs, open_begin, open_end, m: int) -> DTWResult:
+    """Forward pass, end cell, backtrack. forward(*args, open_begin, dirs, R, rows, rowmin) fills
+    the directions and the ring of accumulated-cost rows."""
     n = len(lo)
-    last = D[offs[n - 1]:offs[n]]
+    dirs = np.empty(offs[-1], np.uint8)
+    R = np.empty((_RING, int((hi - lo).max())), np.float64)
+    forward(*args, bool(open_begin), dirs, R, _ROWS, np.empty(0, np.float64))
+    last = R[(n - 1) % _RING][:hi[n - 1] - lo[n - 1]]
     if open_end:
         jend = int(lo[n - 1] + np.argmin(last))  # first minimum: least extra hand lead-out
     else:
         jend = m - 1
         if not lo[n - 1] <= jend < hi[n - 1]:
             raise ConstraintError(f"the search band does not contain the fixed end ({n - 1}, {m - 1})")
-    distance = float(D[offs[n - 1] + jend - lo[n - 1]])
+    distance = float(last[jend - lo[n - 1]])
     if not np.isfinite(distance):
-        raise ConstraintError(_unreachable_message(D, offs, lo, hi, open_begin))
-    path = _backtrack(D, offs, lo, hi, jend, bool(open_begin))
+        rowmin = np.empty(n, np.float64)
+        forward(*args, bool(open_begin), dirs, R, 1, rowmin)  # again, for row minima (errors only)
+        raise ConstraintError(_unreachable_message(rowmin, lo, hi, open_begin))
+    path = _backtrack(dirs, offs, lo, jend)
     return DTWResult(distance=distance, path=path, cells=int(offs[-1]))
 
 
-def _unreachable_message(D, offs, lo, hi, open_begin) -> str:
+def _unreachable_message(row_min, lo, hi, open_begin) -> str:
     if not open_begin and lo[0] != 0:
         return f"the search band does not contain the fixed start (0, 0) (row 0 starts at column {lo[0]})"
-    row_min = np.minimum.reduceat(D, offs[:-1])
     unreachable = np.flatnonzero(~np.isfinite(row_min))
     if unreachable.size == 0:
         return f"no finite-cost path reaches the end in body row {len(lo) - 1}"
@@ -319,13 +520,18 @@ def dtw(x, y, lo, hi, metric: str = "sqeuclidean", open_begin: bool = False, ope
     """Banded DTW of x (n, d) against y (m, d) (1-D arrays mean d = 1).
 
     metric: "sqeuclidean", "euclidean", "l1", or "quat_angle" (x, y unit quaternions (., 4);
-    cost = rotation angle between them in radians, 2 arccos(min(1, |<x, y>|)), sign-blind)."""
+    cost = rotation angle between them in radians, 2 arccos(min(1, |<x, y>|)), sign-blind).
+    l1 over ternary signs (every value -1, 0 or 1, as pass 1 compares) runs on bit-packed signs,
+    with the identical result. Memory: one byte per band cell plus five rows."""
     x, yt, lo, hi, code = _prepare(x, y, lo, hi, metric)
     offs = band_offsets(lo, hi)
-    D = np.empty(offs[-1], np.float64)
-    buf = np.empty(int((hi - lo).max()), np.float64)
-    _forward_features(x, yt, lo, hi, offs, code, bool(open_begin), D, buf)
-    return _finish(D, offs, lo, hi, yt.shape[1], open_begin, open_end)
+    buf = np.empty((4, int((hi - lo).max())), np.float64)
+    xb = _signs_bits(x) if code == 2 else None
+    yb = _signs_bits(yt.T) if xb is not None else None
+    if yb is not None:
+        return _run(_forward_bits, (xb, np.ascontiguousarray(yb.T), lo, hi, offs, buf), lo, hi, offs,
+                    open_begin, open_end, yt.shape[1])
+    return _run(_forward_features, (x, yt, lo, hi, offs, code, buf), lo, hi, offs, open_begin, open_end, yt.shape[1])
 
 
 def dtw_cost(cost, lo, hi, m: int, open_begin: bool = False, open_end: bool = False) -> DTWResult:
@@ -339,9 +545,7 @@ def dtw_cost(cost, lo, hi, m: int, open_begin: bool = False, open_end: bool = Fa
         raise ValueError(f"packed cost must have one value per band cell ({offs[-1]}), got shape {cost.shape}")
     if np.isnan(cost).any():
         raise ValueError("cost contains NaN")
-    D = np.empty(offs[-1], np.float64)
-    _forward_packed(cost, lo, hi, offs, bool(open_begin), D)
-    return _finish(D, offs, lo, hi, m, open_begin, open_end)
+    return _run(_forward_packed, (cost, lo, hi, offs), lo, hi, offs, open_begin, open_end, m)
 
 
 def warm_up() -> None:
@@ -351,6 +555,7 @@ def warm_up() -> None:
     lo, hi = full_band(4, 5)
     for metric in ("sqeuclidean", "l1"):
         dtw(x, y, lo, hi, metric=metric)
+    dtw(np.sign(x), np.sign(y), lo, hi, metric="l1")  # the bit-packed signs kernel
     q = rng.normal(size=(5, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     dtw(q[:4], q, lo, hi, metric="quat_angle", open_begin=True, open_end=True)
