@@ -27,6 +27,7 @@ class ArmTrack:
     fps: float
     markers: np.ndarray  # (F, K, 3); K = 4, or 3 when the clip has no forearm (MARKERS[:3])
     palm: np.ndarray  # (F, 4) quaternion (x, y, z, w): columns hand direction, thumb side, palm normal
+    wrist: np.ndarray | None = None  # (F, 3) wrist angles: palm relative to the forearm, about their mean
 
     @property
     def n_frames(self) -> int:
@@ -109,12 +110,18 @@ def arm_track(motion: Motion, arm: ArmRoles, positions: np.ndarray, rotations: n
     normal = np.cross(direction, lateral)
     basis = Rotation.from_matrix(np.stack([direction, lateral, normal], axis=1))
     palm = hand_rot * basis
+    wrist_angles = None
+    if arm.forearm is not None:
+        relative = Rotation.from_quat(rotations[:, arm.forearm]).inv() * palm
+        # About the clip's mean, the angles no longer depend on how either rig orients its forearm
+        # joint (a constant on the left cancels), and a gain in amplitude scales them.
+        wrist_angles = (relative.mean().inv() * relative).as_rotvec()
     if reference is not None:
         ref_rot = Rotation.from_quat(rotations[:, reference])
         origin = positions[:, reference][:, None, :]
         markers = np.stack([ref_rot.inv().apply(m) for m in (markers - origin).transpose(1, 0, 2)], axis=1)
         palm = ref_rot.inv() * palm
-    return ArmTrack(arm.side, motion.fps, markers, palm.as_quat())
+    return ArmTrack(arm.side, motion.fps, markers, palm.as_quat(), wrist_angles)
 
 
 def resample_track(track: ArmTrack, fps: float, start: float = 0.0, n: int | None = None) -> ArmTrack:
@@ -128,14 +135,16 @@ def resample_track(track: ArmTrack, fps: float, start: float = 0.0, n: int | Non
     flat = track.markers.reshape(track.n_frames, -1)
     markers = np.stack([np.interp(t, t_src, flat[:, c]) for c in range(flat.shape[1])], axis=1)
     palm = Slerp(t_src, Rotation.from_quat(track.palm))(t).as_quat()
-    return ArmTrack(track.side, fps, markers.reshape(n, *track.markers.shape[1:]), palm)
+    wrist = None if track.wrist is None else np.stack(
+        [np.interp(t, t_src, track.wrist[:, c]) for c in range(3)], axis=1)
+    return ArmTrack(track.side, fps, markers.reshape(n, *track.markers.shape[1:]), palm, wrist)
 
 
 def rotated(track: ArmTrack, rotation: Rotation) -> ArmTrack:
     """The track seen from a frame rotated by `rotation` (markers and palm)."""
     shape = track.markers.shape
     markers = rotation.apply(track.markers.reshape(-1, 3)).reshape(shape)
-    return ArmTrack(track.side, track.fps, markers, (rotation * Rotation.from_quat(track.palm)).as_quat())
+    return ArmTrack(track.side, track.fps, markers, (rotation * Rotation.from_quat(track.palm)).as_quat(), track.wrist)
 
 
 def smoothed_derivatives(x: np.ndarray, fps: float, sigma_s: float) -> tuple[np.ndarray, np.ndarray]:

@@ -30,12 +30,17 @@ class Settings:
     smooth_s: float = 0.04  # Gaussian sigma of the derivative filter, seconds
     dead_zone: float = 0.1  # derivative values under this fraction of their RMS have sign 0
     soft_sign: float = 0.3  # pass-2 phases: tanh(derivative / (soft_sign * RMS))
-    palm_weight: float = 0.5  # share of the palm angle in the pass-2 cost
+    palm_weight: float = 0.3  # share of the palm angle (the paper's pass-2 cost) in ours
+    value_weight: float = 1.0  # weight of the normalised values beside the soft signs in pass 2
+    wrist_weight: float = 0.5  # weight of the wrist angles among the pass-2 features
     band_pass1: float | None = None  # half-width, fraction of the longer clip (None: automatic)
     band_pass2_s: float = 0.25  # half-width around the pass-1 path, seconds
     stiffness: float = 3e3  # warp fit: resistance to tempo change where matches are weak (at 60 Hz)
-    tempo_weight: float = 0.05  # warp fit: pull towards the mean tempo where nothing is matched
+    tempo_weight: float = 10.0  # warp fit: pull towards the mean tempo where nothing is matched
     refine_iterations: int = 2
+    prior_weight: float = 0.05  # pass-2 fit: pull towards the pass-1 warp where matches are weak
+    outlier_s: float | None = None  # warp fit: if set, matches this far (s) from the warp lose their pull
+    robust_iterations: int = 3  # warp fit: reweightings that let the tempo change abruptly
     open_ends: bool = False
 
 
@@ -105,8 +110,10 @@ def _common_markers(body: list[ArmTrack], hand: list[ArmTrack]) -> tuple[list[Ar
     """Drop the forearm marker from both clips when either lacks it."""
     k = min(min(t.markers.shape[1] for t in body), min(t.markers.shape[1] for t in hand))
 
+    wrist = all(t.wrist is not None for t in body + hand)
+
     def cut(t):
-        return ArmTrack(t.side, t.fps, t.markers[:, :k], t.palm)
+        return ArmTrack(t.side, t.fps, t.markers[:, :k], t.palm, t.wrist if wrist else None)
     return [cut(t) for t in body], [cut(t) for t in hand]
 
 
@@ -228,15 +235,22 @@ def align(body: list[ArmTrack], hand: list[ArmTrack], n_body: int, n_hand: int,
     coarse_cols = _fit_warp(_soft_signs(b1, rate1, s), _soft_signs(h1, rate1, s), r1.path, len(f_body), rate1, s)
     fine_cols = np.interp(np.arange(n2) / rate2 * rate1, np.arange(len(f_body)), coarse_cols) * rate2 / rate1
     h2 = _palms_matched(b2, h2, np.clip(np.round(fine_cols), 0, m2 - 1).astype(np.int64))
-    fb, fh = _pass2_features(b2, rate2, s), _pass2_features(h2, rate2, s)
+    span = slice(int(np.floor(max(fine_cols.min(), 0))), int(np.ceil(min(fine_cols.max(), m2 - 1))) + 1)
+    fb, fh = _pass2_features(b2, rate2, s), _pass2_features(h2, rate2, s, span)
+    # The band follows both the pass-1 warp and its raw path: the warp rounds the corner where a
+    # performer stops, the path keeps it.
     radius = max(2, int(round(s.band_pass2_s * rate2)))
-    lo2, hi2 = bands.around_path(_dense_path(np.clip(fine_cols, 0, m2 - 1)), n2, m2, radius)
+    raw_cols = np.interp(np.arange(n2) / rate2 * rate1, np.arange(len(f_body)),
+                         path_to_columns(r1.path, len(f_body))) * rate2 / rate1
+    lo_fit, hi_fit = bands.around_path(_dense_path(np.clip(fine_cols, 0, m2 - 1)), n2, m2, radius)
+    lo_raw, hi_raw = bands.around_path(_dense_path(np.clip(raw_cols, 0, m2 - 1)), n2, m2, radius)
+    lo2, hi2 = np.minimum(lo_fit, lo_raw), np.maximum(hi_fit, hi_raw)
     lo2, hi2 = _grid_band(n2, m2, c, rate2, lo2, hi2, s.open_ends)
     cost = _pass2_cost(b2, h2, fb, fh, lo2, hi2, s)
     r2 = dtw_cost(cost, lo2, hi2, m2, open_begin=s.open_ends, open_end=s.open_ends)
     pass2 = PassResult(rate2, r2.distance, r2.path, lo2, hi2, n2, m2)
 
-    columns = _fit_warp(fb, fh, r2.path, n2, rate2, s)
+    columns = _fit_warp(fb, fh, r2.path, n2, rate2, s, prior=fine_cols)
     hand_time = _to_body_frames(columns, r2.path, n2, m2, rate2, n_body, body[0].fps, s)
     return Alignment(hand_time, rotation, pass1, pass2, [t.side for t in body])
 
@@ -248,12 +262,32 @@ def _palms_matched(body: list[ArmTrack], hand: list[ArmTrack], cols: np.ndarray)
     out = []
     for tb, th in zip(body, hand):
         offset = _palm_offset(tb, th, matched)
-        out.append(ArmTrack(th.side, th.fps, th.markers, (Rotation.from_quat(th.palm) * offset).as_quat()))
+        out.append(ArmTrack(th.side, th.fps, th.markers, (Rotation.from_quat(th.palm) * offset).as_quat(), th.wrist))
     return out
 
 
-def _pass2_features(tracks: list[ArmTrack], rate: float, s: Settings) -> np.ndarray:
-    return _soft_signs(tracks, rate, s)
+def _pass2_features(tracks: list[ArmTrack], rate: float, s: Settings, matched: slice = slice(None)) -> np.ndarray:
+    """Orientations, which do not depend on limb lengths: the forearm's direction and the palm
+    frame (in the shared frame), and the wrist angles. Each as soft signs of its derivatives and
+    as values normalised per clip (a gesture made larger keeps its normalised shape), with
+    statistics over the `matched` frames only, so a lead-in the other clip lacks adds no bias."""
+    columns = []
+    for t in tracks:
+        parts = [Rotation.from_quat(t.palm).as_matrix().reshape(t.n_frames, -1)]
+        if t.markers.shape[1] == 4:
+            forearm = t.markers[:, 0] - t.markers[:, 3]
+            parts.append(forearm / (np.linalg.norm(forearm, axis=1, keepdims=True) + 1e-12))
+        weights = [1.0] * len(parts)
+        if t.wrist is not None:
+            parts.append(t.wrist)
+            weights.append(s.wrist_weight)
+        for x, w in zip(parts, weights):
+            v, a = smoothed_derivatives(x, rate, s.smooth_s)
+            for d in (v, a):
+                rms = np.sqrt(np.mean(d[matched] ** 2, axis=0))
+                columns.append(w * np.tanh(d / (s.soft_sign * rms + 1e-12)))
+            columns.append(s.value_weight * w * (x - x[matched].mean(axis=0)) / (x[matched].std(axis=0) + 1e-12))
+    return np.hstack(columns)
 
 
 def _pass2_cost(b2, h2, fb, fh, lo, hi, s: Settings) -> np.ndarray:
@@ -293,15 +327,28 @@ def _subsample(fb: np.ndarray, fh: np.ndarray, columns: np.ndarray) -> np.ndarra
     return j + np.clip(delta, -1.0, 1.0)
 
 
-def _fit_warp(fb, fh, path, n_rows, rate, s: Settings) -> np.ndarray:
+def _fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None = None) -> np.ndarray:
     """Smooth monotone warp (hand grid column per body grid row) through the confident part of a
-    DTW path; `fb`, `fh` are soft-sign features on this grid, which say where the clips move."""
+    DTW path; `fb`, `fh` are soft-sign features on this grid, which say where the clips move.
+    Where the matches are weak the warp follows `prior` (the previous pass) if given, else the
+    tempo of the confident matches."""
     columns = _subsample(fb, fh, path_to_columns(path, n_rows))
     confidence = _sharpness(fb, fh, columns, rate)
     confidence = (confidence / (np.mean(confidence) + 1e-12)) ** 2
-    tempo = (path[-1, 1] - path[0, 1]) / max(path[-1, 0] - path[0, 0], 1)
     stiffness = s.stiffness * (rate / 60.0) ** 4  # second differences shrink with the rate squared
-    fit = confident_fit(columns, confidence, stiffness, tempo, s.tempo_weight * (rate / 60.0) ** 2)
+    if prior is not None:
+        weight = s.prior_weight
+        columns = (confidence * columns + weight * prior) / (confidence + weight)
+        fit = confident_fit(columns, confidence + weight, stiffness, None, 0.0, s.robust_iterations,
+                            None if s.outlier_s is None else s.outlier_s * rate)
+        return smooth_monotone(fit, 0)
+    rows = np.arange(n_rows, dtype=float)
+    w = confidence / confidence.sum()
+    r_mean, c_mean = w @ rows, w @ columns
+    tempo = (w @ ((rows - r_mean) * (columns - c_mean))) / max(w @ (rows - r_mean) ** 2, 1e-9)  # confident slope
+    tempo_prior = s.tempo_weight * (rate / 60.0) ** 2 / (1.0 + 20.0 * confidence)  # only where matches are weak
+    fit = confident_fit(columns, confidence, stiffness, tempo, tempo_prior, s.robust_iterations,
+                        None if s.outlier_s is None else s.outlier_s * rate)
     return smooth_monotone(fit, 0)
 
 

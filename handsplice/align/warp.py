@@ -61,14 +61,22 @@ def through_knots(warp: np.ndarray, knots: list[tuple[float, float, float]]) -> 
 
 
 def confident_fit(columns: np.ndarray, confidence: np.ndarray, stiffness: float,
-                  tempo: float | None = None, tempo_weight: float = 0.0) -> np.ndarray:
+                  tempo: float | None = None, tempo_weight: float | np.ndarray = 0.0,
+                  robust_iterations: int = 0, data_scale: float | None = None) -> np.ndarray:
     """Warp that follows `columns` where the match is well determined and bends smoothly where it
     is not: a weighted Whittaker smoother,
     argmin_w  sum c_i (w_i - columns_i)^2 + stiffness sum (w_{i+1} - 2 w_i + w_{i-1})^2
-                                           + tempo_weight sum (w_{i+1} - w_i - tempo)^2.
+                                           + sum t_i (w_{i+1} - w_i - tempo)^2.
 
     Still or featureless stretches (a pose held in both clips, a quiet lead-in) then take their
-    tempo from the confident matches around them, and far from any, the clips' mean tempo."""
+    tempo from the confident matches around them, and (with a per-row `tempo_weight` t_i, heavy
+    where confidence is low) far from any, the clips' mean tempo.
+
+    `robust_iterations` reweightings (iteratively reweighted least squares) make both terms
+    robust: the curvature penalty tends to |second difference| (L1), so a performer who stops and
+    starts again keeps the warp's corners; and with `data_scale` (in columns), matches that stray
+    far from the warp lose their pull (Cauchy), so a weak stretch matched to the wrong place
+    cannot drag the warp there."""
     from scipy.sparse import diags
     from scipy.sparse.linalg import spsolve
 
@@ -77,10 +85,18 @@ def confident_fit(columns: np.ndarray, confidence: np.ndarray, stiffness: float,
         return columns.astype(float)
     c = np.maximum(confidence.astype(float), 1e-9)
     second = diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(n - 2, n))
-    system = diags(c) + stiffness * (second.T @ second)
-    rhs = c * columns
-    if tempo is not None and tempo_weight > 0:
+    smooth = stiffness * (second.T @ second)
+    tempo_system, tempo_rhs = 0 * smooth, np.zeros(n)
+    if tempo is not None and np.any(np.asarray(tempo_weight) > 0):
         first = diags([-1.0, 1.0], [0, 1], shape=(n - 1, n))
-        system = system + tempo_weight * (first.T @ first)
-        rhs = rhs + tempo_weight * (first.T @ np.full(n - 1, tempo))
-    return spsolve(system.tocsc(), rhs)
+        weight = diags(np.broadcast_to(np.asarray(tempo_weight, dtype=float), (n,))[:-1])
+        tempo_system = first.T @ weight @ first
+        tempo_rhs = first.T @ (weight @ np.full(n - 1, tempo))
+    fit = spsolve((diags(c) + smooth + tempo_system).tocsc(), c * columns + tempo_rhs)
+    for _ in range(robust_iterations):
+        curvature = np.abs(second @ fit)
+        scale = np.median(curvature) + 1e-9
+        smooth = stiffness * (second.T @ diags(scale / (curvature + scale)) @ second)
+        data = c if data_scale is None else c / (1.0 + ((fit - columns) / data_scale) ** 2)
+        fit = spsolve((diags(data) + smooth + tempo_system).tocsc(), data * columns + tempo_rhs)
+    return fit
