@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import importlib
 import logging
 from contextlib import asynccontextmanager
 
@@ -46,6 +47,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if not settings.redis_url:
             raise RuntimeError("REDIS_URL is not set: start the whole service with `handsplice serve` "
                                "(embedded Redis), or point REDIS_URL at a Redis")
+        await run_in_threadpool(importlib.import_module, "handsplice.pipeline")  # not on the first POST
         conn = redis.Redis.from_url(settings.redis_url, health_check_interval=30)
         app.state.ctx = api.Ctx(settings, conn, make_store(settings))
         task = asyncio.create_task(_cleanup_loop(app.state.ctx))
