@@ -33,7 +33,8 @@ def files(mocap: Path, body: str = BODY, hand: str = HAND, **fields) -> list:
 def idle(redis_url, tmp_path_factory):
     """The app in-process on a queue no worker listens to: jobs stay queued."""
     settings = Settings(REDIS_URL=redis_url, data_dir=tmp_path_factory.mktemp("idle"),
-                        queue=f"hs-idle-{uuid.uuid4().hex[:8]}", max_upload_mb=0.5, max_metadata_bytes=64)
+                        queue=f"hs-idle-{uuid.uuid4().hex[:8]}", max_upload_mb=0.5, max_metadata_bytes=64,
+                        max_field_kb=1)
     with TestClient(create_app(settings)) as client:
         client.settings = settings
         yield client
@@ -115,6 +116,13 @@ def test_invalid_bvh_is_422_naming_part_and_file(service, mocap_dir):
     assert "/blobs/" not in body["message"]  # our storage paths never leak
 
 
+def test_binary_garbage_is_422(service, mocap_dir):
+    junk = bytes(range(256)) * 64
+    with service.client() as c:
+        r = c.post("/v1/jobs", files=[("body", ("body.bvh", (mocap_dir / BODY).read_bytes())), ("hand", ("h.fbx", junk))])
+    assert_error(r, 422, "bvh_invalid", "hand")
+
+
 def test_clip_without_hand_joints_is_422(service, mocap_dir):
     legs = (b"HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
             b" JOINT LeftUpLeg\n {\n  OFFSET 1 0 0\n  CHANNELS 3 Zrotation Xrotation Yrotation\n"
@@ -147,6 +155,12 @@ def test_file_over_limit_is_413_and_leaves_nothing(idle, mocap_dir):
     assert_error(r, 413, "upload_too_large", "body")
     blobs = idle.settings.data_dir / "blobs"
     assert not any(blobs.iterdir())
+
+
+def test_json_part_over_limit_is_413(idle, mocap_dir):
+    pairs = [{"body_frame": k, "hand_frame": k} for k in range(100)]
+    r = idle.post("/v1/jobs", files=files(mocap_dir, constraints={"pairs": pairs}))
+    assert_error(r, 413, "part_too_large", "constraints")
 
 
 def test_metadata_over_limit_is_422(idle, mocap_dir):

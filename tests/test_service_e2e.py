@@ -141,6 +141,17 @@ def test_cancel_running_job_stops_it_and_deletes_files(service, mocap_dir):
         assert after["status"] == "succeeded"
 
 
+def test_unknown_plot_is_404_and_lost_result_is_410(service, mocap_dir):
+    with service.client() as c:
+        job, _ = wait_done(c, submit(c, mocap_dir, options=OPTIONS))
+        assert job["status"] == "succeeded"
+        r = c.get(f"{job['links']['report']}/nope.png")
+        assert r.status_code == 404 and r.json()["code"] == "plot_not_found"
+        (service.data_dir / "blobs" / job["id"] / "output" / "result.bvh").unlink()  # storage lost it
+        r = c.get(job["links"]["result"])
+        assert r.status_code == 410 and r.json()["code"] == "result_missing"
+
+
 def test_retention_cleanup_deletes_files_and_record(service, mocap_dir):
     import redis
 
