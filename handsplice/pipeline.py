@@ -211,7 +211,7 @@ def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
         result = align([body_tracks[s] for s in group], [hand_tracks[s] for s in group],
                        body.n_frames, hand.n_frames, tc, settings)
         fixed_end = None if settings.open_ends else (hand.n_frames - 1) / hand.fps
-        hand_time = honour_constraints(result.hand_time_for_body_frame, body.fps, tc, fixed_end)
+        hand_time = honour_constraints(result.hand_time_for_body_frame, result.unmatched, body.fps, tc, fixed_end)
         key = group[0] if opts.per_side_warp else "both"
         warps[key] = result
         for s in group:

@@ -68,7 +68,8 @@ class PassResult:
 
 @dataclass
 class Alignment:
-    hand_time_for_body_frame: np.ndarray  # (n_body,) seconds into the hand clip; NaN where unmatched
+    hand_time_for_body_frame: np.ndarray  # (n_body,) seconds into the hand clip
+    unmatched: np.ndarray  # (n_body,) bool: body frames an open end leaves without a hand moment
     capture_rotation: Rotation  # hand capture frame -> body torso frame
     pass1: PassResult
     pass2: PassResult
@@ -245,14 +246,16 @@ def align(body: list[ArmTrack], hand: list[ArmTrack], n_body: int, n_hand: int,
     lo_fit, hi_fit = bands.around_path(_dense_path(np.clip(fine_cols, 0, m2 - 1)), n2, m2, radius)
     lo_raw, hi_raw = bands.around_path(_dense_path(np.clip(raw_cols, 0, m2 - 1)), n2, m2, radius)
     lo2, hi2 = np.minimum(lo_fit, lo_raw), np.maximum(hi_fit, hi_raw)
+    if not s.open_ends:  # the fixed corners, wherever the rows' mean columns put the band
+        lo2[0], hi2[-1] = 0, m2
     lo2, hi2 = _grid_band(n2, m2, c, rate2, lo2, hi2, s.open_ends)
     cost = _pass2_cost(b2, h2, fb, fh, lo2, hi2, s)
     r2 = dtw_cost(cost, lo2, hi2, m2, open_begin=s.open_ends, open_end=s.open_ends)
     pass2 = PassResult(rate2, r2.distance, r2.path, lo2, hi2, n2, m2)
 
     columns = _fit_warp(fb, fh, r2.path, n2, rate2, s, prior=fine_cols)
-    hand_time = _to_body_frames(columns, r2.path, n2, m2, rate2, n_body, body[0].fps, s)
-    return Alignment(hand_time, rotation, pass1, pass2, [t.side for t in body])
+    hand_time, unmatched = _to_body_frames(columns, r2.path, n2, m2, rate2, n_body, body[0].fps, s)
+    return Alignment(hand_time, unmatched, rotation, pass1, pass2, [t.side for t in body])
 
 
 def _palms_matched(body: list[ArmTrack], hand: list[ArmTrack], cols: np.ndarray) -> list[ArmTrack]:
@@ -352,21 +355,21 @@ def _fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None 
     return smooth_monotone(fit, 0)
 
 
-def _to_body_frames(columns, path, n_rows, n_cols, rate, n_body, body_fps, s: Settings) -> np.ndarray:
-    """The fine-grid warp sampled at the body's frames, in hand seconds.
-
-    With open ends, body frames the path leaves on the hand clip's first or last sample (the hand
-    take starts later or ends sooner than the body's) are unmatched: NaN."""
+def _to_body_frames(columns, path, n_rows, n_cols, rate, n_body, body_fps, s: Settings):
+    """The fine-grid warp sampled at the body's frames, in hand seconds, and which body frames
+    are unmatched: with open ends, those the path leaves on the hand clip's first or last sample
+    (the hand take starts later or ends sooner than the body's)."""
     body_rows = np.arange(n_body) / body_fps * rate
     hand_time = np.interp(body_rows, np.arange(n_rows), columns) / rate
+    unmatched = np.zeros(n_body, dtype=bool)
     if s.open_ends:
         first_rows = path[path[:, 1] == path[0, 1], 0]
         last_rows = path[path[:, 1] == path[-1, 1], 0]
         if path[0, 1] == 0 and first_rows.max() > 0:
-            hand_time[body_rows < first_rows.max()] = np.nan
+            unmatched |= body_rows < first_rows.max()
         if path[-1, 1] == n_cols - 1 and last_rows.min() < n_rows - 1:
-            hand_time[body_rows > last_rows.min()] = np.nan
-    return hand_time
+            unmatched |= body_rows > last_rows.min()
+    return hand_time, unmatched
 
 
 def pin_knots(c: TimeConstraints) -> list[tuple[float, float, float]]:
@@ -377,16 +380,19 @@ def pin_knots(c: TimeConstraints) -> list[tuple[float, float, float]]:
     return knots
 
 
-def honour_constraints(hand_time: np.ndarray, body_fps: float, c: TimeConstraints,
+def honour_constraints(hand_time: np.ndarray, unmatched: np.ndarray, body_fps: float, c: TimeConstraints,
                        fixed_end_t: float | None) -> np.ndarray:
     """Bend the warp (hand seconds per body frame) exactly through every constraint; with fixed
-    ends, also through (first frame, 0) and (last frame, `fixed_end_t`)."""
+    ends, also through (first frame, 0) and (last frame, `fixed_end_t`). Unmatched body frames
+    become NaN, except where a constraint says what they match."""
     knots = [(bt * body_fps, lo, hi) for bt, lo, hi in pin_knots(c)]
     if fixed_end_t is not None:
         knots += [(0.0, 0.0, 0.0), (len(hand_time) - 1.0, fixed_end_t, fixed_end_t)]
-    matched = ~np.isnan(hand_time)
-    if not knots or not matched.any():
-        return hand_time
-    out = hand_time.copy()
-    out[matched] = through_knots(hand_time[matched], [(k - np.argmax(matched), lo, hi) for k, lo, hi in knots])
+    out = through_knots(hand_time, knots)
+    rows = np.arange(len(out))
+    lead = rows < (np.argmin(unmatched) if not unmatched.all() else len(out))  # the leading run
+    tail = ~lead & unmatched
+    first = min((k[0] for k in knots), default=np.inf)
+    last = max((k[0] for k in knots), default=-np.inf)
+    out[(lead & unmatched & (rows < first)) | (tail & (rows > last))] = np.nan
     return out

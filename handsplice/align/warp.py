@@ -23,7 +23,7 @@ def smooth_monotone(columns: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian-smoothed and strictly increasing; the ends keep their values."""
     if len(columns) < 3:
         return columns.astype(float)
-    smooth = gaussian_filter1d(columns.astype(float), sigma, mode="nearest") if sigma > 0 else columns.astype(float)
+    smooth = gaussian_filter1d(columns.astype(float), sigma, mode="nearest") if sigma >= 0.1 else columns.astype(float)
     increments = np.maximum(np.diff(smooth), MIN_SLOPE)
     out = smooth[0] + np.concatenate([[0.0], np.cumsum(increments)])
     # Keep the overall span of the smoothed curve (a hold's minimum slope must not push the end out).
@@ -43,11 +43,12 @@ def through_knots(warp: np.ndarray, knots: list[tuple[float, float, float]]) -> 
     rows = np.arange(len(warp), dtype=float)
     knots = sorted(knots)
     at = np.array([np.interp(r, rows, warp) for r, _, _ in knots])
-    target = np.array([min(max(v, lo), hi) for v, (_, lo, hi) in zip(at, knots)])
-    target = np.maximum.accumulate(target)  # validated constraints are ordered; guard ties
+    lo = np.maximum.accumulate(np.array([k[1] for k in knots]))  # a later knot cannot go lower
+    hi = np.minimum.accumulate(np.array([k[2] for k in knots])[::-1])[::-1]  # nor an earlier higher
+    target = np.maximum.accumulate(np.clip(at, lo, np.maximum(lo, hi)))  # nearest increasing choice
     out = warp.copy()
     first, last = knots[0][0], knots[-1][0]
-    out[rows < first] += target[0] - at[0]
+    out[rows <= first] += target[0] - at[0]
     out[rows > last] += target[-1] - at[-1]
     for k in range(len(knots) - 1):
         r0, r1 = knots[k][0], knots[k + 1][0]

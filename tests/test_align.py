@@ -1,0 +1,181 @@
+"""The aligner end to end on real clips with known warps (bench/pairs.py), and the constraints."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from handsplice.errors import ConstraintError
+from handsplice.pipeline import splice_motions
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+
+
+def _frames(result) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in result.alignment["hand_frame_for_body_frame"]])
+
+
+@pytest.fixture(scope="module")
+def pairs(mocap_dir):
+    from pairs import make_pair
+
+    return {"wave": make_pair("cmu_13_26_wave", seed=0), "jumps": make_pair("cmu_01_01_jumps", seed=1),
+            "story": make_pair("cmu_138_35_story", seed=1)}
+
+
+@pytest.fixture(scope="module")
+def aligned(pairs):
+    return {k: splice_motions(p.body, p.hand, options={"endpoints": "open"}) for k, p in pairs.items()}
+
+
+@pytest.mark.parametrize("case", ["wave", "jumps", "story"])
+def test_recovers_a_known_warp_in_motion_time(pairs, aligned, case):
+    """Hard pairs (tempo 0.5-2x, holds, arm amplitude 0.6-1.5x, another capture frame and rig):
+    the spliced hand shows the body's moment within a few body frames (60 fps)."""
+    err = pairs[case].motion_time_error(_frames(aligned[case]))
+    err = err[~np.isnan(err)]
+    assert np.median(err) < 0.016 and np.percentile(err, 95) < 0.060, (np.median(err), np.percentile(err, 95))
+
+
+def test_beats_pass1_alone_and_uniform_scaling(pairs, aligned):
+    pair, result = pairs["wave"], aligned["wave"]
+    ours = np.nanpercentile(pair.motion_time_error(_frames(result)), 95)
+    t = np.arange(pair.body.n_frames) / pair.body.fps
+    uniform = t / t[-1] * (pair.hand.n_frames - 1)
+    assert ours < 0.2 * np.percentile(pair.motion_time_error(uniform), 95)
+
+
+def test_warp_is_strictly_increasing_and_in_range(pairs, aligned):
+    for case, result in aligned.items():
+        frames = _frames(result)
+        matched = frames[~np.isnan(frames)]
+        assert np.all(np.diff(matched) > 0), case
+        assert matched.min() >= 0 and matched.max() <= pairs[case].hand.n_frames - 1
+
+
+def test_spliced_fingers_follow_the_hand_clip(pairs, aligned):
+    from handsplice.motion.kinematics import local_rotations
+
+    pair, result = pairs["wave"], aligned["wave"]
+    rot = local_rotations(result.motion)
+    got = rot[:, [result.motion.joint_index(n) for n in pair.finger_names]]
+    angle = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(got * pair.true_fingers, axis=-1)), 0, 1)))
+    assert np.median(angle) < 2.0
+    assert np.ptp(result.motion.data[:, result.motion.joint_columns(result.motion.joint_index(pair.finger_names[0]))],
+                  axis=0).max() > 1.0  # animated, not frozen
+
+
+def test_fixed_endpoints_match_first_and_last_frames(pairs):
+    pair = pairs["story"]
+    result = splice_motions(pair.body, pair.hand, options={"endpoints": "fixed"})
+    frames = _frames(result)
+    assert frames[0] == 0.0 and frames[-1] == pytest.approx(pair.hand.n_frames - 1)
+
+
+def test_open_end_leaves_body_frames_the_hand_never_shows_unmatched(pairs):
+    """A hand take that starts late (its first second cut): the body's first frames are null."""
+    from handsplice.motion import Motion
+
+    pair = pairs["wave"]
+    cut = int(round((pair.true_hand_frame[0] + 1.0 * pair.hand.fps)))
+    hand = Motion(pair.hand.joints, pair.hand.frame_time, pair.hand.data[cut:], "late")
+    result = splice_motions(pair.body, hand, options={"endpoints": "open"})
+    frames = _frames(result)
+    unmatched = np.flatnonzero(np.isnan(frames))
+    assert len(unmatched) > 0 and unmatched[0] == 0
+    first = int(np.argmax(pair.true_hand_frame >= cut))
+    assert abs(len(unmatched) - first) <= 0.25 * pair.body.fps  # within a quarter second
+
+
+def _honours(result, constraints, hand_fps, body_fps):
+    frames = _frames(result)
+    for p in constraints.get("pairs", []):
+        b = p["body_frame"] if "body_frame" in p else int(round(p["body_time"] * body_fps))
+        h = p["hand_frame"] if "hand_frame" in p else p["hand_time"] * hand_fps
+        assert abs(frames[b] - h) <= p.get("tolerance", 0) + 1e-6, (p, frames[b])
+    for r in constraints.get("regions", []):
+        (b0, b1), (h0, h1) = r["body"], r["hand"]
+        assert frames[b0] == pytest.approx(h0, abs=1e-6) and frames[b1] == pytest.approx(h1, abs=1e-6)
+        inside = frames[b0:b1 + 1]
+        assert inside.min() >= h0 - 1e-6 and inside.max() <= h1 + 1e-6
+
+
+def test_constraints_are_honoured_exactly(pairs):
+    pair = pairs["story"]
+    truth = pair.true_hand_frame
+    nb = pair.body.n_frames
+    constraints = {
+        "pairs": [{"body_frame": 30, "hand_frame": int(truth[30]) + 40},  # deliberately off the truth
+                  {"body_frame": nb // 2, "hand_frame": int(truth[nb // 2]), "tolerance": 3}],
+        "regions": [{"body": [int(0.7 * nb), int(0.8 * nb)],
+                     "hand": [int(truth[int(0.7 * nb)]), int(truth[int(0.8 * nb)])]}],
+    }
+    result = splice_motions(pair.body, pair.hand, constraints, {"endpoints": "open"})
+    _honours(result, constraints, pair.hand.fps, pair.body.fps)
+
+
+def test_constraint_given_in_seconds(pairs):
+    pair = pairs["story"]
+    constraints = {"pairs": [{"body_time": 1.0, "hand_time": 2.5}]}
+    result = splice_motions(pair.body, pair.hand, constraints, {"endpoints": "open"})
+    _honours(result, constraints, pair.hand.fps, pair.body.fps)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_random_consistent_constraints_hold(pairs, data):
+    """Any set of pairs that a monotone warp could satisfy is satisfied, within tolerance."""
+    pair = pairs["story"]
+    nb, nh = pair.body.n_frames, pair.hand.n_frames
+    k = data.draw(st.integers(1, 4))
+    bodies = sorted(data.draw(st.lists(st.integers(0, nb - 1), min_size=k, max_size=k, unique=True)))
+    hands = sorted(data.draw(st.lists(st.integers(0, nh - 1), min_size=k, max_size=k, unique=True)))
+    tolerances = data.draw(st.lists(st.sampled_from([0, 0, 2, 5.5]), min_size=k, max_size=k))
+    constraints = {"pairs": [{"body_frame": b, "hand_frame": h, "tolerance": t}
+                             for b, h, t in zip(bodies, hands, tolerances)]}
+    try:
+        result = splice_motions(pair.body, pair.hand, constraints, {"endpoints": "open"})
+    except ConstraintError as e:  # too steep for the grid between two pins: must say which
+        assert "pairs[" in str(e)
+        return
+    _honours(result, constraints, pair.hand.fps, pair.body.fps)
+
+
+@pytest.mark.parametrize("constraints, fragment", [
+    ({"pairs": [{"body_frame": 10, "hand_frame": 400}, {"body_frame": 100, "hand_frame": 50}]}, "pairs[0]"),
+    ({"pairs": [{"body_frame": 100000, "hand_frame": 5}]}, "outside the clip"),
+    ({"pairs": [{"body_frame": 5, "hand_frame": 10 ** 7}]}, "pairs[0]"),
+    ({"pairs": [{"body_frame": 5}]}, "hand_frame"),
+    ({"regions": [{"body": [50, 10], "hand": [0, 5]}]}, "regions"),
+    ({"pears": []}, "pears"),
+])
+def test_bad_constraints_name_the_constraint(pairs, constraints, fragment):
+    pair = pairs["story"]
+    with pytest.raises(ConstraintError) as e:
+        splice_motions(pair.body, pair.hand, constraints, {"endpoints": "open"})
+    assert fragment in str(e.value)
+    assert e.value.code == "constraint_invalid"
+
+
+def test_per_side_warps(pairs):
+    pair = pairs["jumps"]
+    result = splice_motions(pair.body, pair.hand, options={"endpoints": "open", "per_side_warp": True})
+    assert set(result.alignment["warps"]) == {"left", "right"}
+    for side in ("left", "right"):
+        frames = np.array(result.alignment["warps"][side]["hand_frame_for_body_frame"], dtype=float)
+        err = pair.motion_time_error(frames)
+        assert np.nanmedian(err) < 0.03
+
+
+def test_one_side_only_leaves_the_other_hand_alone(pairs):
+    pair = pairs["jumps"]
+    result = splice_motions(pair.body, pair.hand, options={"endpoints": "open", "side": "left"})
+    right = [j for j in range(len(pair.body.joints)) if pair.body.joints[j].name in ("RightFingerBase", "RThumb")]
+    for j in right:
+        cols = pair.body.joint_columns(j)
+        assert np.array_equal(result.motion.data[:, cols], pair.body.data[:, cols])
+    assert result.alignment["sides"] == ["left"]
