@@ -88,6 +88,7 @@ def unpack_band(packed: np.ndarray, lo: np.ndarray, hi: np.ndarray, m: int, fill
 # on large bands, about 1 ns per cell of page faults alone.
 
 _RING = 5  # rows i-1 .. i+3 of a wavefront step
+_WAVEFRONT_MIN_WIDTH = 48  # narrower rows go one at a time (bench/kernels.py)
 _DIAG, _UP, _LEFT, _START = 0, 1, 2, 3
 
 
@@ -226,7 +227,11 @@ def _first_row(R, dirs, offs, lo, crow, open_begin):
 @njit(cache=True, nogil=True)
 def _row_span(R, dirs, offs, lo, hi, i, crow, j0, j1, left):
     """Columns [j0, j1) of row i >= 1 from local costs crow (crow[0] is column lo[i]);
-    `left` is D[i, j0 - 1] (inf outside the band). Returns D[i, j1 - 1]."""
+    `left` is D[i, j0 - 1] (inf outside the band). Returns D[i, j1 - 1].
+
+    Edge cells (some predecessor outside row i-1's band) are written inline here: calling a numba
+    function that takes arrays costs tens of ns (reference counting), more than a narrow band's
+    whole row."""
     cur = R[i % _RING]
     prv = R[(i - 1) % _RING]
     dr = dirs[offs[i]:offs[i + 1]]
@@ -235,32 +240,27 @@ def _row_span(R, dirs, offs, lo, hi, i, crow, j0, j1, left):
     ph = hi[i - 1]
     a = max(j0, pl + 1)  # [a, b): all three predecessors inside the band
     b = min(j1, ph)
-    for j in range(j0, min(a, j1)):
-        left = _edge_cell(prv, pl, ph, j, left, crow, cur, dr, rl)
-    if b > a:  # the hot loop; zero-based slices keep index fix-ups out of it
-        prev = prv[a - 1 - pl:b - pl]  # row i-1, columns a-1 .. b-1
-        out = cur[a - rl:b - rl]
-        c = crow[a - rl:b - rl]
-        st = dr[a - rl:b - rl]
-        for k in range(b - a):
-            best, step = _pick(prev[k + 1], prev[k], left)
-            left = c[k] + best
-            out[k] = left
-            st[k] = step
-    for j in range(max(a, b, j0), j1):
-        left = _edge_cell(prv, pl, ph, j, left, crow, cur, dr, rl)
-    return left
-
-
-@njit(cache=True, nogil=True)
-def _edge_cell(prv, pl, ph, j, left, crow, cur, dr, rl):
-    """A cell some of whose predecessors may lie outside row i-1's band."""
-    g = prv[j - 1 - pl] if pl <= j - 1 < ph else np.inf
-    u = prv[j - pl] if pl <= j < ph else np.inf
-    best, step = _pick(u, g, left)
-    left = crow[j - rl] + best
-    cur[j - rl] = left
-    dr[j - rl] = step
+    j = j0
+    while j < j1:
+        if j == a and b > a:  # the hot loop; zero-based slices keep index fix-ups out of it
+            prev = prv[a - 1 - pl:b - pl]  # row i-1, columns a-1 .. b-1
+            out = cur[a - rl:b - rl]
+            c = crow[a - rl:b - rl]
+            st = dr[a - rl:b - rl]
+            for k in range(b - a):
+                best, step = _pick(prev[k + 1], prev[k], left)
+                left = c[k] + best
+                out[k] = left
+                st[k] = step
+            j = b
+            continue
+        g = prv[j - 1 - pl] if pl <= j - 1 < ph else np.inf
+        u = prv[j - pl] if pl <= j < ph else np.inf
+        best, step = _pick(u, g, left)
+        left = crow[j - rl] + best
+        cur[j - rl] = left
+        dr[j - rl] = step
+        j += 1
     return left
 
 
@@ -275,7 +275,7 @@ def _rows4(R, dirs, offs, lo, hi, i, c0, c1, c2, c3):
     for r in range(4):
         t0 = max(t0, max(lo[i + r], lo[i + r - 1] + 1) + r)
         t1 = min(t1, min(hi[i + r], hi[i + r - 1]) + r)
-    if t1 - t0 < 16:  # no room for a wavefront: row by row
+    if t1 - t0 < 16:  # no room for a wavefront (a band with steep edges): row by row
         for r in range(4):
             c = c0 if r == 0 else c1 if r == 1 else c2 if r == 2 else c3
             _row_span(R, dirs, offs, lo, hi, i + r, c, lo[i + r], hi[i + r], np.inf)
@@ -342,9 +342,15 @@ def _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin):
 
 
 @njit(cache=True, nogil=True)
-def _group(i, n, rows):
-    """Rows in the step starting at row i: row 0 alone, then `rows` at a time while they fit."""
-    return 4 if rows == 4 and i > 0 and i + 4 <= n else 1
+def _group(lo, hi, i, rows):
+    """Rows in the step starting at row i: row 0 alone, then `rows` at a time while they fit and
+    the band is wide enough for the wavefront to repay its edge handling."""
+    if rows != 4 or i == 0 or i + 4 > lo.shape[0]:
+        return 1
+    for r in range(4):
+        if hi[i + r] - lo[i + r] < _WAVEFRONT_MIN_WIDTH:
+            return 1
+    return 4
 
 
 @njit(cache=True, nogil=True)
@@ -353,10 +359,13 @@ def _forward_features(x, yt, lo, hi, offs, metric, buf, open_begin, dirs, R, row
     n = lo.shape[0]
     i = 0
     while i < n:
-        g = _group(i, n, rows)
+        g = _group(lo, hi, i, rows)
         for r in range(g):
             _row_cost(x, yt, i + r, lo[i + r], hi[i + r], metric, buf[r])
-        _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin)
+        if g == 1 and i > 0 and rowmin.shape[0] == 0:  # narrow bands: one call deep (calls cost ~100 ns)
+            _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
+        else:
+            _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin)
         i += g
 
 
@@ -366,10 +375,13 @@ def _forward_bits(xb, ybt, lo, hi, offs, buf, open_begin, dirs, R, rows, rowmin)
     n = lo.shape[0]
     i = 0
     while i < n:
-        g = _group(i, n, rows)
+        g = _group(lo, hi, i, rows)
         for r in range(g):
             _row_cost_bits(xb, ybt, i + r, lo[i + r], hi[i + r], buf[r])
-        _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin)
+        if g == 1 and i > 0 and rowmin.shape[0] == 0:
+            _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
+        else:
+            _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin)
         i += g
 
 
@@ -379,7 +391,7 @@ def _forward_packed(cost, lo, hi, offs, open_begin, dirs, R, rows, rowmin):
     n = lo.shape[0]
     i = 0
     while i < n:
-        g = _group(i, n, rows)
+        g = _group(lo, hi, i, rows)
         if g == 4:
             _rows4(R, dirs, offs, lo, hi, i, cost[offs[i]:offs[i + 1]], cost[offs[i + 1]:offs[i + 2]],
                    cost[offs[i + 2]:offs[i + 3]], cost[offs[i + 3]:offs[i + 4]])
