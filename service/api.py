@@ -25,7 +25,7 @@ from service.records import JobRecord
 from service.storage import iter_blob
 from service.uploads import receive
 
-ERRORS = {code: {"model": ErrorBody} for code in (400, 401, 404, 409, 413, 415, 422, 503)}
+ERRORS = {code: {"model": ErrorBody} for code in (400, 401, 404, 409, 410, 413, 415, 422, 503)}
 
 
 class Ctx:
