@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from pathlib import Path
 
 from handsplice.errors import HandspliceError, OptionsError
@@ -86,7 +87,12 @@ def _splice(args) -> int:
     return EXIT_OK
 
 
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    return f"handsplice: warning: {message}\n"
+
+
 def main(argv: list[str] | None = None) -> int:
+    warnings.formatwarning = _one_line_warning
     args = _parser().parse_args(argv)
     try:
         if args.command == "splice":
