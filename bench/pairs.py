@@ -126,7 +126,8 @@ def load_source(name: str) -> Motion:
 
 
 def make_pair(name: str, seed: int = 0, hard: bool = True, lead: float = 1.0, **knobs) -> Pair:
-    """knobs override the hard-case distortions: variation_deg, noise, gain_range, sway_deg, tempo_range, holds."""
+    """knobs override the hard-case distortions: variation_deg, noise, gain_range, sway_deg, tempo_range,
+    holds; forearm=False makes a hand clip that starts at the wrist; z_up=True a Z-up capture volume."""
     rng = np.random.default_rng(seed)
     src = load_source(name)
     rot = local_rotations(src)
@@ -217,6 +218,8 @@ def _hand_session(rng, src, rot, s_hand, arms, hard, settings, knobs) -> Motion:
     yaw = rng.uniform(-180, 180)
     tilt = rng.normal(0, 4 if hard else 1, size=2)
     capture = Rotation.from_euler("YXZ", [yaw, tilt[0], tilt[1]], degrees=True)
+    if knobs.get("z_up"):  # a capture volume whose up axis is Z
+        capture = Rotation.from_euler("x", 90, degrees=True) * capture
     units = rng.choice([1.0, 2.54, 0.1])
     shift = rng.uniform(-50, 50, size=3)
     settings.update(capture_yaw_deg=round(float(yaw), 1), units=float(units))
@@ -233,15 +236,23 @@ def _hand_session(rng, src, rot, s_hand, arms, hard, settings, knobs) -> Motion:
         fa_rot = capture * Rotation.from_quat(grot[:, fa]) * calib_f
         fa_rot = Rotation.from_rotvec(rng.normal(0, np.radians(0.3), (n, 3))) * fa_rot
         fa_pos = capture.apply(pos[:, fa]) * units + shift + rng.normal(0, noise_pos * units, (n, 3))
-        fa_index = len(joints)
-        joints.append(_joint(src.joints[fa].name, 0, [0, 0, 0],
-                             ["Xposition", "Yposition", "Zposition"] + [f"{ax}rotation" for ax in order]))
-        columns.append(np.hstack([fa_pos, euler_from_quat(fa_rot.as_quat(), order, None)]))
-        hand_offset = calib_f.inv().apply(src.joints[arm.hand].offset) * units * bone
-        hand_local = calib_f.inv() * Rotation.from_quat(q[:, arm.hand]) * wrist_offset
-        hand_index = len(joints)
-        joints.append(_joint(src.joints[arm.hand].name, fa_index, hand_offset, [f"{ax}rotation" for ax in order]))
-        columns.append(euler_from_quat(hand_local.as_quat(), order, None))
+        if knobs.get("forearm", True):
+            fa_index = len(joints)
+            joints.append(_joint(src.joints[fa].name, 0, [0, 0, 0],
+                                 ["Xposition", "Yposition", "Zposition"] + [f"{ax}rotation" for ax in order]))
+            columns.append(np.hstack([fa_pos, euler_from_quat(fa_rot.as_quat(), order, None)]))
+            hand_offset = calib_f.inv().apply(src.joints[arm.hand].offset) * units * bone
+            hand_local = calib_f.inv() * Rotation.from_quat(q[:, arm.hand]) * wrist_offset
+            hand_index = len(joints)
+            joints.append(_joint(src.joints[arm.hand].name, fa_index, hand_offset, [f"{ax}rotation" for ax in order]))
+            columns.append(euler_from_quat(hand_local.as_quat(), order, None))
+        else:  # a hand session that starts at the wrist: the hand joint carries the global motion
+            hand_rot = fa_rot * calib_f.inv() * Rotation.from_quat(q[:, arm.hand]) * wrist_offset
+            hand_pos = fa_pos + fa_rot.apply(calib_f.inv().apply(src.joints[arm.hand].offset) * units * bone)
+            hand_index = len(joints)
+            joints.append(_joint(src.joints[arm.hand].name, 0, [0, 0, 0],
+                                 ["Xposition", "Yposition", "Zposition"] + [f"{ax}rotation" for ax in order]))
+            columns.append(np.hstack([hand_pos, euler_from_quat(hand_rot.as_quat(), order, None)]))
         new_index = {arm.hand: hand_index}
         for j in arm.fingers:
             sj = src.joints[j]
