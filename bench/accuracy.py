@@ -5,7 +5,7 @@
 Errors are in motion time: how far the moment of the performance the spliced hand shows is from
 the moment the body shows (ms, and body frames at 60 fps). Baselines run on the same cases, with
 the same capture frame and bands, so only the cost differs: DTW on positions, DTW on derivative
-values, uniform time scaling, and pass 1 alone."""
+values, uniform time scaling, and pass 1 alone (the paper's sign cost)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from pairs import BODY_FPS, MOCAP, SOURCES, make_pair  # noqa: E402
 
 from handsplice.align.dtw import dtw  # noqa: E402
 from handsplice.align.features import resample_track, rotated, smoothed_derivatives  # noqa: E402
-from handsplice.align.two_pass import _common_markers, _pass1_band, grid_size  # noqa: E402
+from handsplice.align.two_pass import _common_markers, _pass1_band, _sign_features, grid_size  # noqa: E402
 from handsplice.align.warp import path_to_columns, smooth_monotone  # noqa: E402
 from handsplice.motion.kinematics import local_rotations  # noqa: E402
 from handsplice.pipeline import splice_motions  # noqa: E402
@@ -74,8 +74,14 @@ def baselines(pair, result) -> dict[str, np.ndarray]:
     out["dtw_velocity"] = _warp_from_path(r.path, nb, rate, pair.body.n_frames, pair.body.fps)
     tb = np.arange(pair.body.n_frames) / pair.body.fps
     out["uniform_scale"] = tb * ((pair.hand.n_frames - 1) / pair.hand.fps) / tb[-1]
-    p1 = w.pass1
-    out["pass1_only"] = _warp_from_path(p1.path, p1.n_rows, p1.fps, pair.body.n_frames, pair.body.fps)
+    # Pass 1 alone, as the paper has it: DTW on the signs of the derivatives only.
+    rate1 = s.coarse_fps
+    b1 = [resample_track(t, rate1, 0, grid_size(pair.body.n_frames, pair.body.fps, rate1)) for t in body_tracks]
+    h1 = [resample_track(t, rate1, 0, grid_size(pair.hand.n_frames, pair.hand.fps, rate1)) for t in hand_tracks]
+    fb, fh = _sign_features(b1, rate1, s), _sign_features(h1, rate1, s)
+    lo1, hi1 = _pass1_band(len(fb), len(fh), s, result.time_constraints, rate1)
+    r = dtw(fb, fh, lo1, hi1, "l1", s.open_ends, s.open_ends)
+    out["pass1_only"] = _warp_from_path(r.path, len(fb), rate1, pair.body.n_frames, pair.body.fps)
     return out
 
 

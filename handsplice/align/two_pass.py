@@ -26,8 +26,9 @@ from handsplice.align.warp import confident_fit, path_to_columns, smooth_monoton
 class Settings:
     search_fps: float = 15.0  # grid of the capture-frame search
     coarse_fps: float = 30.0  # grid of pass 1
-    fine_fps: float = 60.0  # grid of pass 2 (capped by the clips' own rates)
+    fine_fps: float = 120.0  # grid of pass 2 (capped by the clips' own rates)
     smooth_s: float = 0.04  # Gaussian sigma of the derivative filter, seconds
+    pass1_value_weight: float = 2.0  # weight of normalised orientations beside the signs in pass 1
     dead_zone: float = 0.1  # derivative values under this fraction of their RMS have sign 0
     soft_sign: float = 0.3  # pass-2 phases: tanh(derivative / (soft_sign * RMS))
     palm_weight: float = 0.3  # share of the palm angle (the paper's pass-2 cost) in ours
@@ -105,6 +106,29 @@ def _sign_features(tracks: list[ArmTrack], fps: float, s: Settings, rotation: Ro
         v, a = smoothed_derivatives(x, fps, s.smooth_s)
         columns += [dead_zone_signs(v, s.dead_zone), dead_zone_signs(a, s.dead_zone)]
     return np.hstack(columns)
+
+
+def _orientation_values(tracks: list[ArmTrack]) -> np.ndarray:
+    """Palm frame, forearm direction and wrist angles of every arm, normalised per clip."""
+    columns = []
+    for t in tracks:
+        columns.append(Rotation.from_quat(t.palm).as_matrix().reshape(t.n_frames, -1))
+        if t.markers.shape[1] == 4:
+            forearm = t.markers[:, 0] - t.markers[:, 3]
+            columns.append(forearm / (np.linalg.norm(forearm, axis=1, keepdims=True) + 1e-12))
+        if t.wrist is not None:
+            columns.append(t.wrist)
+    return _znorm(np.hstack(columns))
+
+
+def _pass1_cost_features(tracks: list[ArmTrack], rate: float, s: Settings) -> np.ndarray:
+    """The paper's signs, and (weighted, L1 like them) the normalised orientations: signs say
+    nothing while an arm is still, and a still arm at rest must not match a pose held mid-gesture."""
+    signs = _sign_features(tracks, rate, s)
+    if s.pass1_value_weight <= 0:
+        return signs
+    values = _orientation_values(tracks)
+    return np.hstack([signs, s.pass1_value_weight * signs.shape[1] / values.shape[1] * values])
 
 
 def _common_markers(body: list[ArmTrack], hand: list[ArmTrack]) -> tuple[list[ArmTrack], list[ArmTrack]]:
@@ -190,8 +214,9 @@ def pass1_features(body: list[ArmTrack], hand: list[ArmTrack], n_body: int, n_ha
                    rotation: Rotation, rate: float, s: Settings) -> tuple[np.ndarray, np.ndarray]:
     """Pass-1 sign features of both clips on a grid of `rate` (hand tracks in their capture frame)."""
     body, hand = _common_markers(body, hand)
+    hand = [rotated(t, rotation) for t in hand]
     b, h = _resampled(body, n_body, rate), _resampled(hand, n_hand, rate)
-    return _sign_features(b, rate, s), _sign_features(h, rate, s, rotation)
+    return _pass1_cost_features(b, rate, s), _pass1_cost_features(h, rate, s)
 
 
 def _dense_path(columns: np.ndarray) -> np.ndarray:
@@ -224,7 +249,7 @@ def align(body: list[ArmTrack], hand: list[ArmTrack], n_body: int, n_hand: int,
     # Pass 1: phases, from the signs of the derivatives.
     rate1 = s.coarse_fps
     b1, h1 = _resampled(body, n_body, rate1), _resampled(hand, n_hand, rate1)
-    f_body, f_hand = _sign_features(b1, rate1, s), _sign_features(h1, rate1, s)
+    f_body, f_hand = _pass1_cost_features(b1, rate1, s), _pass1_cost_features(h1, rate1, s)
     lo1, hi1 = _pass1_band(len(f_body), len(f_hand), s, c, rate1)
     r1 = _signs_dtw(f_body, f_hand, lo1, hi1, s)
     pass1 = PassResult(rate1, r1.distance, r1.path, lo1, hi1, len(f_body), len(f_hand))
