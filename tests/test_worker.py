@@ -84,3 +84,29 @@ def test_healthcheck(service):
     out = subprocess.run([sys.executable, "-m", "worker", "--check"], env=service.env, cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
+
+
+@pytest.mark.parametrize("delay", [0.0, 1.0])
+def test_idle_worker_stops_promptly_on_sigterm(redis_url, tmp_path, delay):
+    """docker stop / `serve` shutdown: an idle worker must not sit out RQ's 60 s pubsub poll."""
+    import signal
+    import time
+
+    from conftest import wait_until
+
+    log = tmp_path / "worker.log"
+    env = service_env(redis_url, tmp_path / "data", f"hs-stop-{uuid.uuid4().hex[:8]}")
+    proc = subprocess.Popen([sys.executable, "-m", "worker"], env=env, cwd=REPO, stdout=open(log, "wb"),
+                            stderr=subprocess.STDOUT)
+    try:
+        wait_until(lambda: b"Listening on" in log.read_bytes(), 60, "the worker to listen")
+        time.sleep(delay)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(15)
+        assert time.monotonic() - t0 < 5, log.read_text()
+        assert proc.returncode == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -34,12 +34,24 @@ def warm_up() -> float:
     return time.perf_counter() - t0
 
 
+class HandspliceWorker(Worker):
+    def subscribe(self):
+        """As RQ's, with a 1 s pubsub poll instead of 60 s: once unsubscribed, redis-py's pubsub
+        thread sleeps out that timeout and stop() joins it, so a worker told to stop right
+        after starting (or between jobs) could hang for up to a minute."""
+        self.log.info("Worker %s: subscribing to channel %s", self.name, self.pubsub_channel_name)
+        self.pubsub = self.connection.pubsub()
+        self.pubsub.subscribe(**{self.pubsub_channel_name: self.handle_payload})
+        self.pubsub_thread = self.pubsub.run_in_thread(
+            sleep_time=1, daemon=True, exception_handler=self._pubsub_exception_handler)
+
+
 def _work(burst: bool) -> bool:
     from worker.tasks import on_horse_killed
 
     settings = get_settings()
     conn = connect(settings.redis_url)
-    w = Worker([settings.queue], connection=conn, work_horse_killed_handler=on_horse_killed)
+    w = HandspliceWorker([settings.queue], connection=conn, work_horse_killed_handler=on_horse_killed)
     return w.work(burst=burst, with_scheduler=True, logging_level=settings.log_level.upper())
 
 
