@@ -15,7 +15,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from handsplice.align import band as bands
-from handsplice.align.dtw import band_cost, dtw, dtw_cost
+from handsplice.align.dtw import band_cost, dtw_cost
+from handsplice.align.multires import dtw_auto
 from handsplice.align.features import (ArmTrack, dead_zone_signs, resample_track, rotated,
                                        smoothed_derivatives)
 from handsplice.align.frames import procrustes_rotation
@@ -154,8 +155,8 @@ def _pass1_band(n, m, s: Settings, c: TimeConstraints, rate) -> tuple[np.ndarray
     return _grid_band(n, m, c, rate, lo, hi, s.open_ends)
 
 
-def _signs_dtw(body_f, hand_f, lo, hi, s: Settings):
-    return dtw(body_f, hand_f, lo, hi, metric="l1", open_begin=s.open_ends, open_end=s.open_ends)
+def _pass1_dtw(body_f, hand_f, lo, hi, s: Settings):
+    return dtw_auto(body_f, hand_f, lo, hi, metric="l1", open_begin=s.open_ends, open_end=s.open_ends)
 
 
 def _znorm(x: np.ndarray) -> np.ndarray:
@@ -200,12 +201,12 @@ def find_capture_rotation(body: list[ArmTrack], hand: list[ArmTrack], n_body, n_
     b, h = _resampled(body, n_body, rate), _resampled(hand, n_hand, rate)
     lo, hi = _pass1_band(b[0].n_frames, h[0].n_frames, s, c, rate)
     ends = dict(open_begin=s.open_ends, open_end=s.open_ends)
-    result = dtw(_invariant_features(b, rate, s), _invariant_features(h, rate, s), lo, hi, "sqeuclidean", **ends)
+    result = dtw_auto(_invariant_features(b, rate, s), _invariant_features(h, rate, s), lo, hi, "sqeuclidean", **ends)
     rotation = _match_rotation(b, h, result.path)
     body_f = _soft_signs(b, rate, s)
     for _ in range(s.refine_iterations):
         hand_f = _soft_signs([rotated(t, rotation) for t in h], rate, s)
-        result = dtw(body_f, hand_f, lo, hi, "sqeuclidean", **ends)
+        result = dtw_auto(body_f, hand_f, lo, hi, "sqeuclidean", **ends)
         rotation = _match_rotation(b, h, result.path)
     return rotation
 
@@ -251,7 +252,7 @@ def align(body: list[ArmTrack], hand: list[ArmTrack], n_body: int, n_hand: int,
     b1, h1 = _resampled(body, n_body, rate1), _resampled(hand, n_hand, rate1)
     f_body, f_hand = _pass1_cost_features(b1, rate1, s), _pass1_cost_features(h1, rate1, s)
     lo1, hi1 = _pass1_band(len(f_body), len(f_hand), s, c, rate1)
-    r1 = _signs_dtw(f_body, f_hand, lo1, hi1, s)
+    r1 = _pass1_dtw(f_body, f_hand, lo1, hi1, s)
     pass1 = PassResult(rate1, r1.distance, r1.path, lo1, hi1, len(f_body), len(f_hand))
 
     # Pass 2: within phases, in a narrow band around pass 1.
