@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 import json
 import re
@@ -9,7 +10,7 @@ import uuid
 from typing import Annotated, Any
 
 import redis
-from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi import APIRouter, Depends, Header, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import ValidationError
@@ -130,7 +131,32 @@ def _bad_input(e: HandspliceError, labels: dict[str, str]) -> ApiError:
     return ApiError(422, e.code, text, part=part)
 
 
-def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metadata) -> JobRecord:
+class _Duplicate(Exception):
+    def __init__(self, rec: JobRecord):
+        self.rec = rec
+
+
+def _idempotency(c: Ctx, key: str | None) -> str | None:
+    return f"{c.settings.queue}:idem:{hashlib.sha256(key.encode()).hexdigest()}" if key else None
+
+
+def _earlier(c: Ctx, idem: str | None) -> JobRecord | None:
+    """The job an earlier request with the same Idempotency-Key created, if it is still known."""
+    job_id = c.conn.get(idem) if idem else None
+    return c.records.get(job_id.decode()) if job_id else None
+
+
+def _claim(c: Ctx, idem: str, job_id: str) -> None:
+    ttl = c.settings.retention_s + c.settings.job_timeout_s * (c.settings.retries + 1)
+    if c.conn.set(idem, job_id, nx=True, ex=ttl):
+        return
+    other = _earlier(c, idem)
+    if other is not None:
+        raise _Duplicate(other)  # a concurrent twin got there first
+    c.conn.set(idem, job_id, ex=ttl)  # the earlier job is gone: this one takes the key
+
+
+def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metadata, idem: str | None) -> JobRecord:
     from handsplice.pipeline import check_inputs
 
     body_key, hand_key = jobs.BODY_KEY.format(id=job_id), jobs.HAND_KEY.format(id=job_id)
@@ -141,6 +167,8 @@ def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metada
             check_inputs(bp, hp, constraints, options)
         except HandspliceError as e:
             raise _bad_input(e, labels)
+    if idem:
+        _claim(c, idem, job_id)
     rec = JobRecord(id=job_id, body=body, hand=hand, result_filename=result_filename(body.filename),
                     metadata=metadata, options=options, constraints=constraints)
     jobs.enqueue(c.settings, c.conn, c.records, rec)
@@ -165,23 +193,35 @@ MULTIPART_DOC = {
 }
 
 
-@v1.post("/jobs", status_code=202, response_model=Job, responses=ERRORS, openapi_extra=MULTIPART_DOC,
+@v1.post("/jobs", status_code=202, response_model=Job, openapi_extra=MULTIPART_DOC,
+         responses={**ERRORS, 200: {"model": Job, "description": "Repeat of an earlier request (same Idempotency-Key)."}},
          summary="Submit a body clip and a hand clip to splice")
-async def submit(request: Request, response: Response, c: C) -> Job:
+async def submit(request: Request, response: Response, c: C, idempotency_key: Annotated[str | None, Header(
+        alias="Idempotency-Key", min_length=1, max_length=200,
+        description="Retry-safe submission: a repeat with the same key returns the first job (200) "
+                    "instead of creating another.")] = None) -> Job:
     """Checks at once what is cheap to check (sizes, BVH headers, joint roles, constraint ranges) and
     answers 4xx with a `code` and a `message` naming the part; otherwise queues the job."""
-    job_id = uuid.uuid4().hex
-    keys = {"body": jobs.BODY_KEY.format(id=job_id), "hand": jobs.HAND_KEY.format(id=job_id)}
-    try:
-        upload = await receive(request, c.store, keys, c.settings)
-        constraints = _model_part(upload, "constraints", Constraints, "constraint_invalid")
-        options = _model_part(upload, "options", SpliceOptions, "options_invalid")
-        metadata = _metadata(upload, c.settings)
-        rec = await run_in_threadpool(_check_and_enqueue, c, job_id, upload, constraints, options, metadata)
-    except BaseException:
-        c.store.delete_job(job_id)
-        raise
-    response.headers["Location"] = f"/v1/jobs/{job_id}"
+    idem = _idempotency(c, idempotency_key)
+    rec = await run_in_threadpool(_earlier, c, idem)
+    if rec is None:
+        job_id = uuid.uuid4().hex
+        keys = {"body": jobs.BODY_KEY.format(id=job_id), "hand": jobs.HAND_KEY.format(id=job_id)}
+        try:
+            upload = await receive(request, c.store, keys, c.settings)
+            constraints = _model_part(upload, "constraints", Constraints, "constraint_invalid")
+            options = _model_part(upload, "options", SpliceOptions, "options_invalid")
+            metadata = _metadata(upload, c.settings)
+            rec = await run_in_threadpool(_check_and_enqueue, c, job_id, upload, constraints, options, metadata, idem)
+        except _Duplicate as d:
+            c.store.delete_job(job_id)
+            rec, response.status_code = d.rec, 200
+        except BaseException:
+            c.store.delete_job(job_id)
+            raise
+    else:
+        response.status_code = 200  # the same request again: the job it created
+    response.headers["Location"] = f"/v1/jobs/{rec.id}"
     return present(c, rec)
 
 

@@ -238,6 +238,23 @@ def test_list_newest_first_paged_and_filtered(idle, mocap_dir):
     assert ids[0] in queued and ids[2] in queued and ids[1] not in queued
 
 
+def test_idempotency_key_makes_retries_safe(idle, mocap_dir):
+    key = {"Idempotency-Key": f"asset-chr_hero-sh010-take12-{uuid.uuid4().hex}"}
+    first = idle.post("/v1/jobs", files=files(mocap_dir), headers=key)
+    again = idle.post("/v1/jobs", files=files(mocap_dir), headers=key)
+    assert first.status_code == 202 and again.status_code == 200
+    assert again.json()["id"] == first.json()["id"] and again.headers["Location"] == first.headers["Location"]
+    other = idle.post("/v1/jobs", files=files(mocap_dir), headers={"Idempotency-Key": uuid.uuid4().hex})
+    assert other.status_code == 202 and other.json()["id"] != first.json()["id"]
+    idle.delete(first.headers["Location"])  # canceled: still the job for this key
+    assert idle.post("/v1/jobs", files=files(mocap_dir), headers=key).json()["id"] == first.json()["id"]
+    idle.delete(first.headers["Location"])  # deleted for good: the key starts a new job
+    fresh = idle.post("/v1/jobs", files=files(mocap_dir), headers=key)
+    assert fresh.status_code == 202 and fresh.json()["id"] != first.json()["id"]
+    assert_error(idle.post("/v1/jobs", files=files(mocap_dir), headers={"Idempotency-Key": "k" * 201}),
+                 422, "request_invalid", "header")
+
+
 def test_readyz_reports_missing_worker(idle):
     r = idle.get("/readyz")
     assert r.status_code == 503
