@@ -8,7 +8,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 from rq.job import Job as RQJob
 
 from conftest import wait_until

@@ -3,7 +3,6 @@ clean up on the retention schedule, and all stop on SIGTERM or Ctrl-C (SIGINT) l
 
 from __future__ import annotations
 
-import os
 import re
 import select
 import signal
@@ -13,7 +12,6 @@ import time
 
 import httpx
 import psutil
-import pytest
 
 from conftest import REPO, free_port, service_env, wait_until
 
