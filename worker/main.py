@@ -31,7 +31,25 @@ def warm_up() -> float:
     dtw_warm_up()
     import handsplice.pipeline  # noqa: F401  (import cost paid once, before forking)
     import handsplice.report  # noqa: F401
+    _warm_matplotlib()
     return time.perf_counter() - t0
+
+
+def _warm_matplotlib() -> None:
+    """Fonts and the Agg canvas are set up on the first savefig; do it here, so every forked
+    work horse inherits them instead of paying for it in each job's report."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(2, 2))
+    ax.imshow([[0.0, 1.0], [1.0, 0.0]])
+    ax.plot([0, 1], [0, 1])
+    ax.set_title("warm-up")
+    ax.set_xlabel("x")
+    fig.colorbar(ax.images[0])
+    fig.savefig(io.BytesIO(), format="png")
+    plt.close(fig)
 
 
 class HandspliceWorker(Worker):
