@@ -196,8 +196,8 @@ def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
             raise OptionsError(f"the {clip} clip has {motion.n_frames} frames; at least 8 are needed to align",
                                where=f"{clip} clip")
     report("features", 0.1)
-    body_pos, body_rot = forward_kinematics(body)
-    hand_pos, hand_rot = forward_kinematics(hand)
+    body_pos, body_rot = forward_kinematics(body, joints=_tracked(body_arms, body_torso))
+    hand_pos, hand_rot = forward_kinematics(hand, joints=_tracked(hand_arms, hand_torso))
     body_tracks = {s: arm_track(body, body_arms[s], body_pos, body_rot, body_torso) for s in sides}
     hand_tracks = {s: arm_track(hand, hand_arms[s], hand_pos, hand_rot, hand_torso) for s in sides}
     lap("features")
@@ -228,6 +228,12 @@ def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
     report("done", 1.0)
     alignment = alignment_document(body, hand, sides, hand_times, warps, opts, cons, timings)
     return SpliceResult(out, alignment, timings, warps, body_tracks, hand_tracks, settings, tc)
+
+
+def _tracked(arms: dict[str, ArmRoles], torso: int | None) -> list[int]:
+    """Joints whose global motion the markers need."""
+    joints = [j for arm in arms.values() for j in (arm.forearm, arm.hand) if j is not None]
+    return joints + ([torso] if torso is not None else [])
 
 
 def _fill_unmatched(hand_frames: np.ndarray, n_hand: int) -> np.ndarray:

@@ -320,11 +320,36 @@ def _pass2_features(tracks: list[ArmTrack], rate: float, s: Settings, matched: s
 
 
 def _pass2_cost(b2, h2, fb, fh, lo, hi, s: Settings) -> np.ndarray:
-    """Palm angle (the paper's pass 2) plus the soft signs, each scaled to its median in the band."""
-    palm = sum(band_cost(tb.palm, th.palm, lo, hi, metric="quat_angle") for tb, th in zip(b2, h2))
-    phases = band_cost(fb, fh, lo, hi, metric="sqeuclidean")
-    w = s.palm_weight
-    return w * palm / (np.median(palm) + 1e-9) + (1 - w) * phases / (np.median(phases) + 1e-9)
+    """Palm angle (the paper's pass 2) plus the orientation features, each scaled to its median
+    in the band. Built in place: long takes have tens of millions of cells here."""
+    cost = band_cost(fb, fh, lo, hi, metric="sqeuclidean")
+    cost *= (1 - s.palm_weight) / (_median(cost) + 1e-9)
+    palm = None
+    for tb, th in zip(b2, h2):
+        side = band_cost(tb.palm, th.palm, lo, hi, metric="quat_angle")
+        if palm is None:
+            palm = side
+        else:
+            palm += side
+            del side
+    palm *= s.palm_weight / (_median(palm) + 1e-9)
+    cost += palm
+    return cost
+
+
+def _median(x: np.ndarray) -> float:
+    """Median of a large array from an even sample of it (scaling needs no more precision)."""
+    step = max(1, len(x) // 200_000)
+    return float(np.median(x[::step]))
+
+
+def _row_distances(a: np.ndarray, b: np.ndarray, rows_b: np.ndarray, chunk: int = 8192) -> np.ndarray:
+    """sum((a[i] - b[rows_b[i]])^2) for every row i, a chunk at a time (long takes)."""
+    out = np.empty(len(a))
+    for start in range(0, len(a), chunk):
+        stop = start + chunk
+        out[start:stop] = np.sum((a[start:stop] - b[rows_b[start:stop]]) ** 2, axis=1)
+    return out
 
 
 def _self_change(f: np.ndarray, rate: float) -> np.ndarray:
@@ -333,8 +358,7 @@ def _self_change(f: np.ndarray, rate: float) -> np.ndarray:
     shifts = [max(1, int(round(t * rate))) for t in (0.033, 0.066, 0.133)]
     for k in shifts:
         for sign in (-1, 1):
-            idx = np.clip(np.arange(len(f)) + sign * k, 0, len(f) - 1)
-            change += np.sum((f - f[idx]) ** 2, axis=1)
+            change += _row_distances(f, f, np.clip(np.arange(len(f)) + sign * k, 0, len(f) - 1))
     return change / (2 * len(shifts))
 
 
@@ -350,7 +374,7 @@ def _subsample(fb: np.ndarray, fh: np.ndarray, columns: np.ndarray) -> np.ndarra
     """Each row's match moved to the vertex of the parabola through the costs one column either
     side: a DTW path lives on whole samples, the true match rarely does."""
     j = np.clip(np.round(columns).astype(np.int64), 1, len(fh) - 2)
-    c_minus, c0, c_plus = (np.sum((fb - fh[j + k]) ** 2, axis=1) for k in (-1, 0, 1))
+    c_minus, c0, c_plus = (_row_distances(fb, fh, j + k) for k in (-1, 0, 1))
     curvature = c_minus - 2 * c0 + c_plus
     delta = np.where(curvature > 1e-12, 0.5 * (c_minus - c_plus) / np.maximum(curvature, 1e-12), 0.0)
     return j + np.clip(delta, -1.0, 1.0)

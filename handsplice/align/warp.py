@@ -78,26 +78,51 @@ def confident_fit(columns: np.ndarray, confidence: np.ndarray, stiffness: float,
     starts again keeps the warp's corners; and with `data_scale` (in columns), matches that stray
     far from the warp lose their pull (Cauchy), so a weak stretch matched to the wrong place
     cannot drag the warp there."""
-    from scipy.sparse import diags
-    from scipy.sparse.linalg import spsolve
-
     n = len(columns)
     if n < 4:
         return columns.astype(float)
     c = np.maximum(confidence.astype(float), 1e-9)
-    second = diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(n - 2, n))
-    smooth = stiffness * (second.T @ second)
-    tempo_system, tempo_rhs = 0 * smooth, np.zeros(n)
+    tempo_band, tempo_rhs = np.zeros((3, n)), np.zeros(n)
     if tempo is not None and np.any(np.asarray(tempo_weight) > 0):
-        first = diags([-1.0, 1.0], [0, 1], shape=(n - 1, n))
-        weight = diags(np.broadcast_to(np.asarray(tempo_weight, dtype=float), (n,))[:-1])
-        tempo_system = first.T @ weight @ first
-        tempo_rhs = first.T @ (weight @ np.full(n - 1, tempo))
-    fit = spsolve((diags(c) + smooth + tempo_system).tocsc(), c * columns + tempo_rhs)
+        t = np.broadcast_to(np.asarray(tempo_weight, dtype=float), (n,))[:-1]
+        tempo_band = _first_difference_normal(t, n)
+        tempo_rhs = np.zeros(n)
+        tempo_rhs[:-1] -= t * tempo
+        tempo_rhs[1:] += t * tempo
+    curvature_weights = np.full(n - 2, float(stiffness))
+    data = c
+    fit = _solve(data, curvature_weights, tempo_band, data * columns + tempo_rhs)
     for _ in range(robust_iterations):
-        curvature = np.abs(second @ fit)
+        curvature = np.abs(fit[:-2] - 2 * fit[1:-1] + fit[2:])
         scale = np.median(curvature) + 1e-9
-        smooth = stiffness * (second.T @ diags(scale / (curvature + scale)) @ second)
+        curvature_weights = stiffness * scale / (curvature + scale)
         data = c if data_scale is None else c / (1.0 + ((fit - columns) / data_scale) ** 2)
-        fit = spsolve((diags(data) + smooth + tempo_system).tocsc(), data * columns + tempo_rhs)
+        fit = _solve(data, curvature_weights, tempo_band, data * columns + tempo_rhs)
     return fit
+
+
+def _first_difference_normal(t: np.ndarray, n: int) -> np.ndarray:
+    """D1^T diag(t) D1 in upper banded form (3, n): rows 2nd superdiagonal, 1st, main."""
+    band = np.zeros((3, n))
+    band[2, :-1] += t
+    band[2, 1:] += t
+    band[1, 1:] -= t
+    return band
+
+
+def _solve(data: np.ndarray, w: np.ndarray, extra: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """(diag(data) + D2^T diag(w) D2 + extra) x = rhs; the system is symmetric positive definite
+    and pentadiagonal, so a banded Cholesky solves it in O(n) time and memory."""
+    from scipy.linalg import solveh_banded
+
+    n = len(data)
+    band = extra.copy()
+    band[2] += data
+    # each second difference k touches x_k, x_k+1, x_k+2 with (1, -2, 1)
+    band[2, :-2] += w
+    band[2, 1:-1] += 4 * w
+    band[2, 2:] += w
+    band[1, 1:-1] -= 2 * w  # (k, k+1)
+    band[1, 2:] -= 2 * w  # (k+1, k+2)
+    band[0, 2:] += w  # (k, k+2)
+    return solveh_banded(band, rhs, lower=False, check_finite=False)

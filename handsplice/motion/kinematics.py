@@ -20,13 +20,15 @@ def rotation_columns(joint: Joint) -> list[int]:
     return [joint.first_channel + k for k, c in enumerate(joint.channels) if c in ROTATION_CHANNELS]
 
 
-def local_rotations(motion: Motion) -> np.ndarray:
-    """(F, J, 4) each joint's rotation relative to its parent; identity without rotation channels."""
+def local_rotations(motion: Motion, joints=None) -> np.ndarray:
+    """(F, J, 4) each joint's rotation relative to its parent; identity without rotation channels
+    (and for joints outside `joints`, when given)."""
     q = np.tile(_IDENTITY, (motion.n_frames, len(motion.joints), 1))
-    for i, j in enumerate(motion.joints):
-        order = j.rotation_order
+    for i in range(len(motion.joints)) if joints is None else joints:
+        order = motion.joints[i].rotation_order
         if order and motion.n_frames:
-            q[:, i] = Rotation.from_euler(order, motion.data[:, rotation_columns(j)], degrees=True).as_quat()
+            q[:, i] = Rotation.from_euler(order, motion.data[:, rotation_columns(motion.joints[i])],
+                                          degrees=True).as_quat()
     return q
 
 
@@ -51,13 +53,25 @@ def _parents_first(motion: Motion) -> list[int]:
     return sorted(range(len(motion.joints)), key=lambda i: depth[i])
 
 
-def forward_kinematics(motion: Motion, local_rot: np.ndarray | None = None
+def with_ancestors(motion: Motion, joints) -> set[int]:
+    out = set()
+    for j in joints:
+        while j >= 0 and j not in out:
+            out.add(j)
+            j = motion.joints[j].parent
+    return out
+
+
+def forward_kinematics(motion: Motion, local_rot: np.ndarray | None = None, joints=None
                        ) -> tuple[np.ndarray, np.ndarray]:
     """-> global positions (F, J, 3) and global rotations (F, J, 4) in the file's world frame.
 
-    `local_rot` (F, J, 4) replaces the rotations from the channels (e.g. spliced or resampled)."""
+    `local_rot` (F, J, 4) replaces the rotations from the channels (e.g. spliced or resampled).
+    `joints`: only these (and their ancestors) are computed, the rest stay zero; long takes
+    need the arms, not the legs."""
+    needed = None if joints is None else with_ancestors(motion, joints)
     if local_rot is None:
-        local_rot = local_rotations(motion)
+        local_rot = local_rotations(motion, None if needed is None else sorted(needed))
     trans = local_translations(motion)
     f, n = local_rot.shape[:2]
     pos = np.zeros((f, n, 3))
@@ -65,6 +79,8 @@ def forward_kinematics(motion: Motion, local_rot: np.ndarray | None = None
     if f == 0:
         return pos, rot
     for i in _parents_first(motion):
+        if needed is not None and i not in needed:
+            continue
         p = motion.joints[i].parent
         local = Rotation.from_quat(local_rot[:, i])
         if p < 0:
