@@ -127,7 +127,7 @@ def load_source(name: str) -> Motion:
 
 def make_pair(name: str, seed: int = 0, hard: bool = True, lead: float = 1.0, **knobs) -> Pair:
     """knobs override the hard-case distortions: variation_deg, noise, gain_range, sway_deg, tempo_range,
-    holds; forearm=False makes a hand clip that starts at the wrist; z_up=True a Z-up capture volume."""
+    holds, body_fps, hand_fps; forearm=False makes a hand clip that starts at the wrist; z_up=True a Z-up capture volume."""
     rng = np.random.default_rng(seed)
     src = load_source(name)
     rot = local_rotations(src)
@@ -138,8 +138,9 @@ def make_pair(name: str, seed: int = 0, hard: bool = True, lead: float = 1.0, **
     # Body: source time with a hold of its own, at 60 fps.
     a, b = lead, duration - lead
     body_hold = [(a + rng.uniform(0.55, 0.75) * (b - a), rng.uniform(0.3, 0.6))] if hard else []
-    s_body = _warp(rng, 1 / BODY_FPS, a, b, (1.0, 1.0), body_hold)
-    body = _resample_body(src, rot, s_body, finger_joints)
+    body_fps, hand_fps = knobs.get("body_fps", BODY_FPS), knobs.get("hand_fps", HAND_FPS)
+    s_body = _warp(rng, 1 / body_fps, a, b, (1.0, 1.0), body_hold)
+    body = _resample_body(src, rot, s_body, finger_joints, body_fps)
 
     # Hand: a different performance of the same gesture.
     lead_in, lead_out = rng.uniform(0.3, lead, size=2)
@@ -147,9 +148,9 @@ def make_pair(name: str, seed: int = 0, hard: bool = True, lead: float = 1.0, **
     hand_holds = [(a + rng.uniform(0.2, 0.4) * (b - a), rng.uniform(0.3, 0.6))] if hard else []
     if not knobs.get("holds", True):
         hand_holds, body_hold = [], []
-        s_body = _warp(rng, 1 / BODY_FPS, a, b, (1.0, 1.0), [])
-        body = _resample_body(src, rot, s_body, finger_joints)
-    s_hand = _warp(rng, 1 / HAND_FPS, a - lead_in, b + lead_out, tempo, hand_holds)
+        s_body = _warp(rng, 1 / body_fps, a, b, (1.0, 1.0), [])
+        body = _resample_body(src, rot, s_body, finger_joints, body_fps)
+    s_hand = _warp(rng, 1 / hand_fps, a - lead_in, b + lead_out, tempo, hand_holds)
     settings = {"seed": seed, "hard": hard, "lead_in_s": round(float(lead_in), 3), "lead_out_s": round(float(lead_out), 3)}
     hand = _hand_session(rng, src, rot, s_hand, arms, hard, settings, knobs)
 
@@ -158,7 +159,8 @@ def make_pair(name: str, seed: int = 0, hard: bool = True, lead: float = 1.0, **
                 [src.joints[j].name for j in finger_joints], settings)
 
 
-def _resample_body(src: Motion, rot: np.ndarray, s_body: np.ndarray, finger_joints: list[int]) -> Motion:
+def _resample_body(src: Motion, rot: np.ndarray, s_body: np.ndarray, finger_joints: list[int],
+                   fps: float = BODY_FPS) -> Motion:
     """The source at the body's own times, fingers frozen at their median pose."""
     q = _sample(rot, src.fps, s_body)
     frames = np.arange(src.n_frames) / src.fps
@@ -176,11 +178,11 @@ def _resample_body(src: Motion, rot: np.ndarray, s_body: np.ndarray, finger_join
         data[:, cols] = np.median(data[:, cols], axis=0)
     joints = [Joint(j.name, j.parent, j.offset.copy(), list(j.channels),
                     None if j.end_site is None else j.end_site.copy(), j.first_channel) for j in src.joints]
-    return Motion(joints, 1 / BODY_FPS, data, src.name + "_body")
+    return Motion(joints, 1 / fps, data, src.name + "_body")
 
 
 def _hand_session(rng, src, rot, s_hand, arms, hard, settings, knobs) -> Motion:
-    dt = 1 / HAND_FPS
+    dt = 1 / knobs.get("hand_fps", HAND_FPS)
     n = len(s_hand)
     q = _sample(rot, src.fps, s_hand)
 
