@@ -1,5 +1,4 @@
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,14 +10,7 @@ from handsplice.motion.bvh import (BVHWarning, format_bvh, parse_bvh, read_bvh, 
                                    write_bvh)
 from handsplice.motion.skeleton import Joint, Motion
 
-MOCAP = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap"
-
-
-@pytest.fixture(scope="module")
-def mocap_dir() -> Path:
-    if not MOCAP.is_dir():
-        pytest.skip(f"real mocap data not found at {MOCAP}")
-    return MOCAP
+from conftest import MOCAP  # noqa: E402  (the mocap_dir fixture lives there too)
 
 
 def real_files():

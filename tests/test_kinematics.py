@@ -1,4 +1,3 @@
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,14 +10,6 @@ from handsplice.motion.kinematics import (end_site_positions, euler_from_quat, f
                                           local_rotations, local_translations, rotation_columns,
                                           set_joint_rotations)
 
-MOCAP = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap"
-
-
-@pytest.fixture(scope="module")
-def mocap_dir() -> Path:
-    if not MOCAP.is_dir():
-        pytest.skip(f"real mocap data not found at {MOCAP}")
-    return MOCAP
 
 
 def chain(root_channels: str, mid_channels: str, rows: list[list[float]]):

@@ -12,7 +12,7 @@ from api_schema.schema_files import FILES, HERE, render
 
 @pytest.mark.parametrize("name", sorted(FILES))
 def test_schema_file_is_current(name):
-    assert (HERE / name).read_text() == render(FILES[name]), f"stale: run python -m api_schema.schema_files"
+    assert (HERE / name).read_text() == render(FILES[name]), "stale: run python -m api_schema.schema_files"
 
 
 def test_issue_example_parses():

@@ -7,6 +7,7 @@ through every constraint so smoothing never undoes what the user pinned."""
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import solveh_banded
 from scipy.ndimage import gaussian_filter1d
 
 MIN_SLOPE = 1e-3  # hand samples per body sample: strictly increasing even through a hold
@@ -113,9 +114,6 @@ def _first_difference_normal(t: np.ndarray, n: int) -> np.ndarray:
 def _solve(data: np.ndarray, w: np.ndarray, extra: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """(diag(data) + D2^T diag(w) D2 + extra) x = rhs; the system is symmetric positive definite
     and pentadiagonal, so a banded Cholesky solves it in O(n) time and memory."""
-    from scipy.linalg import solveh_banded
-
-    n = len(data)
     band = extra.copy()
     band[2] += data
     # each second difference k touches x_k, x_k+1, x_k+2 with (1, -2, 1)
