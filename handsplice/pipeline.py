@@ -144,6 +144,12 @@ def _roles(options: SpliceOptions, body: Motion, hand: Motion, sides: list[str])
         hand_torso = find_torso(hand, hand_name) if hand_name or len(sides_present(hand)) == 2 else None
     except JointRoleError:
         hand_torso = None  # a hand session without a torso: its capture frame stands in
+    for side, arm in hand_arms.items():
+        if options.wrist != "body" and arm.forearm is None:
+            raise OptionsError(
+                f"wrist={options.wrist!r} takes the hand clip's wrist relative to its forearm, but the hand "
+                f"clip's {side} hand ({hand.joints[arm.hand].name}) has no forearm above it: use wrist='body'",
+                code="wrist_needs_forearm", where="options.wrist")
     return body_arms, hand_arms, body_torso, hand_torso
 
 
