@@ -75,13 +75,15 @@ def time_constraints(c: Constraints, body_frames: int, body_fps: float,
     for k, p in enumerate(c.pairs):
         b = p.body_frame / body_fps if p.body_frame is not None else p.body_time
         h = p.hand_frame / hand_fps if p.hand_frame is not None else p.hand_time
-        label = f"constraints.pairs[{k}]"
-        desc = ", ".join(f"{key} {val}" for key, val in p.model_dump(exclude_none=True).items())
-        check(b, body_end, f"{label} ({desc})", f"body {'frame ' + str(p.body_frame) if p.body_frame is not None else 'time ' + str(p.body_time)}")
-        check(h, hand_end, f"{label} ({desc})", f"hand {'frame ' + str(p.hand_frame) if p.hand_frame is not None else 'time ' + str(p.hand_time)}")
+        label = "constraints.pairs[{}] ({})".format(
+            k, ", ".join(f"{key} {val}" for key, val in p.model_dump(exclude_none=True).items()))
+        body_at = f"frame {p.body_frame}" if p.body_frame is not None else f"time {p.body_time} s"
+        hand_at = f"frame {p.hand_frame}" if p.hand_frame is not None else f"time {p.hand_time} s"
+        check(b, body_end, label, f"body {body_at}")
+        check(h, hand_end, label, f"hand {hand_at}")
         tol = p.tolerance / hand_fps
         pins.append((b, max(h - tol, 0.0), min(h + tol, hand_end)))
-        pin_labels.append(f"{label} ({desc})")
+        pin_labels.append(label)
     regions, region_labels = [], []
     for k, r in enumerate(c.regions):
         label = f"constraints.regions[{k}] (body {list(r.body)}, hand {list(r.hand)})"
@@ -101,10 +103,16 @@ def _check_order(pins, pin_labels, regions, region_labels) -> None:
     for (b0, b1, h0, h1, tol), label in zip(regions, region_labels):
         knots += [(b0, h0 - tol, h0 + tol, label), (b1, h1 - tol, h1 + tol, label)]
     knots.sort(key=lambda k: k[0])
-    for (b_a, lo_a, _, la), (b_b, _, hi_b, lb) in zip(knots, knots[1:]):
-        if hi_b < lo_a - 1e-9 or (b_b == b_a and la != lb and hi_b <= lo_a):
-            raise ConstraintError(f"crosses {la}: a later body moment cannot show an earlier hand moment",
-                                  where=lb)
+    latest_lo, latest_label = -np.inf, None  # the highest lower bound of any earlier constraint
+    for k, (b, lo, hi, label) in enumerate(knots):
+        if latest_label is not None and label != latest_label and hi < latest_lo - 1e-9:
+            raise ConstraintError(f"crosses {latest_label}: a later body moment cannot show an earlier hand moment",
+                                  where=label)
+        for b2, lo2, hi2, label2 in knots[:k]:
+            if abs(b2 - b) < 1e-9 and label2 != label and (hi < lo2 - 1e-9 or hi2 < lo - 1e-9):
+                raise ConstraintError(f"pins the same body frame as {label2} to another hand moment", where=label)
+        if lo > latest_lo:
+            latest_lo, latest_label = lo, label
 
 
 def _sides(options: SpliceOptions, body: Motion, hand: Motion) -> list[str]:

@@ -179,3 +179,16 @@ def test_one_side_only_leaves_the_other_hand_alone(pairs):
         cols = pair.body.joint_columns(j)
         assert np.array_equal(result.motion.data[:, cols], pair.body.data[:, cols])
     assert result.alignment["sides"] == ["left"]
+
+
+@pytest.mark.parametrize("constraints, fragment", [
+    # non-adjacent crossing: the middle pair's wide tolerance hides it from its neighbours
+    ({"pairs": [{"body_frame": 10, "hand_frame": 300}, {"body_frame": 50, "hand_frame": 300, "tolerance": 250},
+                {"body_frame": 90, "hand_frame": 100}]}, "crosses constraints.pairs[0]"),
+    ({"pairs": [{"body_frame": 40, "hand_frame": 100}, {"body_frame": 40, "hand_frame": 300}]}, "same body frame"),
+])
+def test_contradictory_constraints_are_refused(pairs, constraints, fragment):
+    pair = pairs["story"]
+    with pytest.raises(ConstraintError) as e:
+        splice_motions(pair.body, pair.hand, constraints, {"endpoints": "open"})
+    assert fragment in str(e.value)
