@@ -14,9 +14,10 @@ whatever the band, so they run at n = 4000 only; their ns/cell counts band cells
 banded kernel does. Times are the best of several interleaved runs (the machine is shared):
 ratios between columns measured side by side mean more than absolute figures.
 
-Reference rows: "row-major" is our kernel forced to one row at a time (the same code as the
-wavefront's edges); "chain floor" is a textbook two-row numba loop (cost inline, no path), i.e.
-the latency of one min+add chain per cell. "signs" is pass 1's cost, l1 over ternary signs,
+"ours" is what dtw() runs: on these bands (monotone, long anti-diagonals) the anti-diagonal
+kernel. Reference rows: "wavefront" forces the 4-row wavefront (bands that are not monotone),
+"row-major" one row at a time (the wavefront's edge code); "chain floor" is a textbook two-row
+numba loop (cost inline, no path), i.e. the latency of one min+add chain per cell. "signs" is pass 1's cost, l1 over ternary signs,
 bit-packed (XOR + popcount) against the same values through the float kernel.
 """
 
@@ -81,13 +82,16 @@ def timed(fn, reps: int) -> tuple[float, object]:
     return best, out
 
 
-def ours(x, y, r, rows=4):
+KERNELS = {"default": (4, True), "wavefront": (4, False), "row-major": (1, False)}
+
+
+def ours(x, y, r, kind="default"):
     lo, hi = band(len(x), r)
-    kernel._ROWS = rows
+    kernel._ROWS, kernel._DIAGONAL = KERNELS[kind]
     try:
         res = kernel.dtw(x, y, lo, hi)
     finally:
-        kernel._ROWS = 4
+        kernel._ROWS, kernel._DIAGONAL = KERNELS["default"]
     return res.distance, res.path
 
 
@@ -172,10 +176,10 @@ def main() -> None:
         x, y = rng.normal(size=(big, d)), rng.normal(size=(big, d))
         x1, y1 = x[:, 0].copy(), y[:, 0].copy()
         chain_floor(x1[:50], y1[:50], 5)
-        best = {"wavefront": np.inf, "row-major": np.inf, "chain floor": np.inf}
+        best = {"default": np.inf, "wavefront": np.inf, "row-major": np.inf, "chain floor": np.inf}
         for _ in range(reps + 2):
-            best["wavefront"] = min(best["wavefront"], timed(lambda: ours(x, y, r, 4), 1)[0])
-            best["row-major"] = min(best["row-major"], timed(lambda: ours(x, y, r, 1), 1)[0])
+            for kind in KERNELS:
+                best[kind] = min(best[kind], timed(lambda: ours(x, y, r, kind), 1)[0])
             if d == 1:
                 best["chain floor"] = min(best["chain floor"], timed(lambda: chain_floor(x1, y1, r), 1)[0])
         if d == 1:
@@ -187,8 +191,8 @@ def main() -> None:
         floors[d] = {k: v / cells * 1e9 for k, v in best.items()}
     chain = floors["chain"]
     for d in (12, 1):
-        print(f"  d={d:<2} wavefront / chain floor = {floors[d]['wavefront'] / chain:.2f}, "
-              f"row-major / chain floor = {floors[d]['row-major'] / chain:.2f}")
+        print(f"  d={d:<2} / chain floor: default {floors[d]['default'] / chain:.2f}, wavefront "
+              f"{floors[d]['wavefront'] / chain:.2f}, row-major {floors[d]['row-major'] / chain:.2f}")
 
     print("\nsigns (pass 1: l1 over ternary signs, d = 48, band 5%):")
     x = np.sign(np.round(rng.normal(size=(big, 48))))
