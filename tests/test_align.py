@@ -192,3 +192,23 @@ def test_contradictory_constraints_are_refused(pairs, constraints, fragment):
     with pytest.raises(ConstraintError) as e:
         splice_motions(pair.body, pair.hand, constraints, {"endpoints": "open"})
     assert fragment in str(e.value)
+
+
+def test_joint_map_names_joints_the_guess_cannot(pairs):
+    """A hand rig with names no convention knows: the explicit map says which joint is which (a
+    map naming a joint that is not there is an error listing the joints seen)."""
+    from handsplice.errors import JointRoleError
+    from handsplice.motion import Joint, Motion
+
+    pair = pairs["jumps"]
+    rename = {"LeftForeArm": "seg_a", "LeftHand": "seg_b", "RightForeArm": "seg_c", "RightHand": "seg_d"}
+    joints = [Joint(rename.get(j.name, j.name), j.parent, j.offset, j.channels, j.end_site, j.first_channel)
+              for j in pair.hand.joints]
+    hand = Motion(joints, pair.hand.frame_time, pair.hand.data, "renamed")
+    with pytest.raises(JointRoleError) as e:
+        splice_motions(pair.body, hand, options={"joint_map": {"hand": {"left": {"hand": "LeftHand"}}}})
+    assert "seg_b" in str(e.value)
+    joint_map = {"hand": {"left": {"forearm": "seg_a", "hand": "seg_b"}, "right": {"forearm": "seg_c", "hand": "seg_d"}}}
+    result = splice_motions(pair.body, hand, options={"endpoints": "open", "joint_map": joint_map})
+    err = pair.motion_time_error(_frames(result))
+    assert np.nanmedian(err) < 0.016
