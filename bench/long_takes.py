@@ -9,13 +9,12 @@ Body 60 fps, hand 120 fps. Each measurement runs in a fresh process (peak RSS is
             longer clip), by exact banded DTW and by multires.dtw_auto.
   pipeline  handsplice.pipeline.splice_motions (open ends) on long clips made by looping a real
             body/hand pair built from CMU 01_03 (bench/pairs.py: known warp, the hand another
-            performance at 120 fps); "as is" is the lead's aligner unchanged, "dtw_auto" the same
-            with two_pass's dtw calls routed through multires.dtw_auto (monkeypatched here, in this
-            process only), which is the integration proposed to the lead; "lean" adds an in-place
-            pass-2 cost (lean_pass2_cost: same values, fewer band-sized temporaries). The error
-            columns are the median / p95 motion-time error against the known warp; "FK arrays" is
-            what forward_kinematics returns for both clips, which splice_motions keeps alive
-            through alignment.
+            performance at 120 fps). "as_is" is the aligner as it stands (capture search and pass 1
+            through multires.dtw_auto); "exact" the same with dtw_auto replaced by exact banded DTW
+            (monkeypatched, in that process only). The error columns are the median / p95
+            motion-time error against the known warp; "FK arrays" is what forward_kinematics
+            returns for both whole clips (a reference: the pipeline computes FK of the tracked
+            joints only).
 Then an agreement study: exact vs multires on many random take pairs, how often and by how much
 they differ. Growth: the exponent k in time ~ minutes^k between consecutive sizes.
 """
@@ -23,6 +22,7 @@ they differ. Growth: the exponent k in time ~ minutes^k between consecutive size
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import resource
@@ -131,33 +131,11 @@ def looped_pair(minutes: float):
     return pair, reps, tile(pair.body), tile(pair.hand)
 
 
-def lean_pass2_cost(b2, h2, fb, fh, lo, hi, s):
-    """two_pass._pass2_cost with the same operations in the same order (identical values), in
-    place: three band-sized arrays at a time instead of about ten."""
-    from handsplice.align.dtw import band_cost
-    palm = None
-    for tb, th in zip(b2, h2):
-        c = band_cost(tb.palm, th.palm, lo, hi, metric="quat_angle")
-        palm = c if palm is None else np.add(palm, c, out=palm)
-        del c
-    w = s.palm_weight
-    scale = np.median(palm) + 1e-9
-    np.multiply(palm, w, out=palm)
-    np.divide(palm, scale, out=palm)
-    phases = band_cost(fb, fh, lo, hi, metric="sqeuclidean")
-    scale = np.median(phases) + 1e-9
-    np.multiply(phases, 1 - w, out=phases)
-    np.divide(phases, scale, out=phases)
-    return np.add(palm, phases, out=palm)
-
-
 def run_pipeline(minutes: float, method: str) -> dict:
     from handsplice.align import two_pass
     from handsplice.pipeline import splice_motions
-    if method in ("dtw_auto", "lean"):
-        two_pass.dtw = dtw_auto  # the proposed integration, in this process only
-    if method == "lean":
-        two_pass._pass2_cost = lean_pass2_cost
+    if method == "exact":
+        two_pass.dtw_auto = dtw  # exact banded DTW however large the band (this process only)
     pair, reps, body, hand = looped_pair(minutes)
     warm_up()
     base = current_rss_mb()
@@ -175,7 +153,8 @@ def run_pipeline(minutes: float, method: str) -> dict:
     peak = peak_rss_mb()
     from handsplice.motion.kinematics import forward_kinematics
     fk_mb = sum(a.nbytes for mo in (body, hand) for a in forward_kinematics(mo)) / 2**20
-    return {"fk_arrays_mb": fk_mb, "body_frames": body.n_frames, "hand_frames": hand.n_frames, "reps": reps, "wall_s": wall,
+    digest = hashlib.sha1(np.nan_to_num(est, nan=-1.0).tobytes()).hexdigest()[:12]
+    return {"fk_arrays_mb": fk_mb, "alignment_sha1": digest, "body_frames": body.n_frames, "hand_frames": hand.n_frames, "reps": reps, "wall_s": wall,
             "timings": {key: round(v, 2) for key, v in result.timings.items()},
             "pass1_cells": int((w.pass1.hi - w.pass1.lo).sum()), "peak_rss_mb": peak,
             "inputs_rss_mb": base, "median_err_ms": float(np.median(ok) * 1000),
@@ -272,10 +251,10 @@ def main() -> None:
         print("\npipeline (splice_motions, looped real pair, open ends):")
         print(f"{'min':>4} {'method':>9} {'body fr':>8} {'hand fr':>8} {'pass1 cells':>12} {'wall s':>8} {'peak MB':>8} "
               f"{'inputs MB':>9} {'med ms':>7} {'p95 ms':>7}  stages")
-        pwalls = {}
-        for method in ("as_is", "dtw_auto", "lean"):
+        pwalls, digests = {}, {}
+        for method in ("exact", "as_is"):
             for mins in sizes:
-                if method == "as_is" and mins > 20:
+                if method == "exact" and mins > 20:
                     print(f"{mins:4g} {method:>9}  skipped: pass 1 alone would hold ~{0.3 * 2 * (mins * 60 * RATE) ** 2 / 2**30:.1f} GB")
                     continue
                 r = spawn("pipeline", mins, method)
@@ -283,9 +262,13 @@ def main() -> None:
                     print(f"{mins:4g} {method:>9}  {r['error']}")
                     continue
                 pwalls.setdefault(method, []).append((mins, r["wall_s"]))
+                digests.setdefault(mins, {})[method] = r["alignment_sha1"]
+                same = ""
+                if method == "as_is" and "exact" in digests[mins]:
+                    same = f", alignment identical to exact: {digests[mins]['exact'] == r['alignment_sha1']}"
                 print(f"{mins:4g} {method:>9} {r['body_frames']:>8} {r['hand_frames']:>8} {r['pass1_cells']:>12,} "
                       f"{r['wall_s']:8.2f} {r['peak_rss_mb']:8.0f} {r['inputs_rss_mb']:9.0f} {r['median_err_ms']:7.1f} "
-                      f"{r['p95_err_ms']:7.1f}  {r['timings']}, FK arrays {r['fk_arrays_mb']:.0f} MB", flush=True)
+                      f"{r['p95_err_ms']:7.1f}  {r['timings']}, FK arrays {r['fk_arrays_mb']:.0f} MB{same}", flush=True)
         for label, pts in pwalls.items():
             if len(pts) > 1:
                 print(f"  growth exponent ({label}): {growth([p[0] for p in pts], [p[1] for p in pts])}")
