@@ -23,7 +23,8 @@ from pairs import BODY_FPS, MOCAP, SOURCES, make_pair  # noqa: E402
 
 from handsplice.align.dtw import dtw  # noqa: E402
 from handsplice.align.features import resample_track, rotated, smoothed_derivatives  # noqa: E402
-from handsplice.align.two_pass import _common_markers, _pass1_band, _sign_features, grid_size  # noqa: E402
+from handsplice.align.grid import pass1_band  # noqa: E402
+from handsplice.align.signals import common_markers, grid_size, sign_features  # noqa: E402
 from handsplice.align.warp import path_to_columns, smooth_monotone  # noqa: E402
 from handsplice.motion.kinematics import local_rotations  # noqa: E402
 from handsplice.pipeline import splice_motions  # noqa: E402
@@ -54,7 +55,7 @@ def baselines(pair, result) -> dict[str, np.ndarray]:
     sides = w.sides
     body_tracks = [result.body_tracks[x] for x in sides]
     hand_tracks = [result.hand_tracks[x] for x in sides]
-    body_tracks, hand_tracks = _common_markers(body_tracks, hand_tracks)
+    body_tracks, hand_tracks = common_markers(body_tracks, hand_tracks)
     hand_tracks = [rotated(t, w.capture_rotation) for t in hand_tracks]
     rate = 60.0
     nb = grid_size(pair.body.n_frames, pair.body.fps, rate)
@@ -62,7 +63,7 @@ def baselines(pair, result) -> dict[str, np.ndarray]:
     b = [resample_track(t, rate, 0, nb) for t in body_tracks]
     h = [resample_track(t, rate, 0, nh) for t in hand_tracks]
     s = result.settings
-    lo, hi = _pass1_band(nb, nh, s, result.time_constraints, rate)
+    lo, hi = pass1_band(nb, nh, s, result.time_constraints, rate)
     pos_b = np.hstack([t.markers.reshape(nb, -1) for t in b])
     pos_h = np.hstack([t.markers.reshape(nh, -1) for t in h])
     out = {}
@@ -78,8 +79,8 @@ def baselines(pair, result) -> dict[str, np.ndarray]:
     rate1 = s.coarse_fps
     b1 = [resample_track(t, rate1, 0, grid_size(pair.body.n_frames, pair.body.fps, rate1)) for t in body_tracks]
     h1 = [resample_track(t, rate1, 0, grid_size(pair.hand.n_frames, pair.hand.fps, rate1)) for t in hand_tracks]
-    fb, fh = _sign_features(b1, rate1, s), _sign_features(h1, rate1, s)
-    lo1, hi1 = _pass1_band(len(fb), len(fh), s, result.time_constraints, rate1)
+    fb, fh = sign_features(b1, rate1, s), sign_features(h1, rate1, s)
+    lo1, hi1 = pass1_band(len(fb), len(fh), s, result.time_constraints, rate1)
     r = dtw(fb, fh, lo1, hi1, "l1", s.open_ends, s.open_ends)
     out["pass1_only"] = _warp_from_path(r.path, len(fb), rate1, pair.body.n_frames, pair.body.fps)
     return out

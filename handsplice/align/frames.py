@@ -1,35 +1,61 @@
 """The hand session's capture frame, found rather than assumed.
 
-A hand session has its own capture volume: the hand clip's markers are the body's torso-relative
-markers seen through an unknown rotation (plus translation and units, which derivative signs
-ignore). Candidates cover every axis convention (which axis is up) and yaw in 15-degree steps;
-Procrustes on DTW-matched markers then refines the best of them, as canonical time warping does."""
+A hand session has its own capture volume: its markers are the body's torso-relative markers seen
+through an unknown rotation (translation and units do not matter to the features). DTW on
+features no rotation changes gives matched frames; Wahba's problem on their directions gives the
+rotation; DTW on the soft signs seen through it refines the matches, and the rotation again."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-
-def candidate_rotations(yaw_step_deg: float = 15.0) -> Rotation:
-    """Rotations that bring any of the six axis directions to +Y, times every yaw about +Y."""
-    ups = []
-    for axis in range(3):
-        for sign in (1.0, -1.0):
-            v = np.zeros(3)
-            v[axis] = sign
-            ups.append(Rotation.align_vectors([[0.0, 1.0, 0.0]], [v])[0])
-    yaws = np.arange(0.0, 360.0, yaw_step_deg)
-    out = [Rotation.from_euler("y", yaw, degrees=True) * up for up in ups for yaw in yaws]
-    return Rotation.concatenate(out)
+from handsplice.align.features import ArmTrack, rotated
+from handsplice.align.grid import pass1_band
+from handsplice.align.multires import dtw_auto
+from handsplice.align.settings import Settings, TimeConstraints
+from handsplice.align.signals import invariant_features, resampled, soft_signs
 
 
-def procrustes_rotation(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> Rotation:
-    """Rotation R minimising sum |R (source - mean) s - (target - mean)|^2 over matched (N, 3) points
-    (Umeyama: the scale does not change the rotation)."""
-    w = np.ones(len(source)) if weights is None else weights
-    w = w / w.sum()
-    a = source - (w[:, None] * source).sum(axis=0)
-    b = target - (w[:, None] * target).sum(axis=0)
-    rotation, _ = Rotation.align_vectors(b, a, weights=w)
+def directions(t: ArmTrack, rows: np.ndarray) -> list[tuple[np.ndarray, float]]:
+    """Unit vectors of an arm at `rows`, with weights: the forearm's direction, and the palm's
+    axes (which a rig's palm geometry may tilt a little, so they count less)."""
+    palm = Rotation.from_quat(t.palm[rows]).as_matrix()
+    out = [(palm[:, :, 0], 0.5), (palm[:, :, 2], 0.5)]
+    if t.markers.shape[1] == 4:
+        forearm = t.markers[rows, 0] - t.markers[rows, 3]
+        out.append((forearm / (np.linalg.norm(forearm, axis=1, keepdims=True) + 1e-12), 1.0))
+    return out
+
+
+def match_rotation(b: list[ArmTrack], h: list[ArmTrack], path: np.ndarray) -> Rotation:
+    """Rotation from the hand's capture frame to the body's torso frame over matched frames, from
+    directions (Wahba's problem): unlike marker positions they do not change with limb lengths
+    or with a gesture's amplitude, which bias a Procrustes fit by up to 20 degrees."""
+    i, j = path[:, 0], path[:, 1]
+    body_v, hand_v, weights = [], [], []
+    for tb, th in zip(b, h):
+        for (vb, w), (vh, _) in zip(directions(tb, i), directions(th, j)):
+            body_v.append(vb)
+            hand_v.append(vh)
+            weights.append(np.full(len(vb), w))
+    rotation, _ = Rotation.align_vectors(np.vstack(body_v), np.vstack(hand_v), weights=np.concatenate(weights))
+    return rotation
+
+
+def find_capture_rotation(body: list[ArmTrack], hand: list[ArmTrack], n_body, n_hand,
+                          c: TimeConstraints, s: Settings) -> Rotation:
+    """DTW on rotation-invariant features gives matched frames, Procrustes on their markers the
+    rotation; then DTW on the soft signs seen through it, and Procrustes again."""
+    rate = s.search_fps
+    b, h = resampled(body, n_body, rate), resampled(hand, n_hand, rate)
+    lo, hi = pass1_band(b[0].n_frames, h[0].n_frames, s, c, rate)
+    ends = dict(open_begin=s.open_ends, open_end=s.open_ends)
+    result = dtw_auto(invariant_features(b, rate, s), invariant_features(h, rate, s), lo, hi, "sqeuclidean", **ends)
+    rotation = match_rotation(b, h, result.path)
+    body_f = soft_signs(b, rate, s)
+    for _ in range(s.refine_iterations):
+        hand_f = soft_signs([rotated(t, rotation) for t in h], rate, s)
+        result = dtw_auto(body_f, hand_f, lo, hi, "sqeuclidean", **ends)
+        rotation = match_rotation(b, h, result.path)
     return rotation
