@@ -286,7 +286,7 @@ def alignment_document(body, hand, sides, hand_times, warps, opts, cons, timings
             "pass1": {"cost": float(w.pass1.distance), "fps": w.pass1.fps, "path_length": int(len(w.pass1.path)),
                       "mean_cost": float(w.pass1.distance / len(w.pass1.path))},
             "pass2": {"cost": float(w.pass2.distance), "fps": w.pass2.fps, "path_length": int(len(w.pass2.path)),
-                      "mean_cost_rad": float(w.pass2.distance / len(w.pass2.path))},
+                      "mean_cost": float(w.pass2.distance / len(w.pass2.path))},
         }
         if key != "both":
             entry["hand_frame_for_body_frame"] = _nullable(hand_times[key] * hand.fps)
