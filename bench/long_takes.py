@@ -11,10 +11,8 @@ Body 60 fps, hand 120 fps. Each measurement runs in a fresh process (peak RSS is
             body/hand pair built from CMU 01_03 (bench/pairs.py: known warp, the hand another
             performance at 120 fps). "as_is" is the aligner as it stands (capture search and pass 1
             through multires.dtw_auto); "exact" the same with dtw_auto replaced by exact banded DTW
-            (monkeypatched, in that process only). The error columns are the median / p95
-            motion-time error against the known warp; "FK arrays" is what forward_kinematics
-            returns for both whole clips (a reference: the pipeline computes FK of the tracked
-            joints only).
+            (monkeypatched, in that process only), run back to back with it. The error columns
+            are the median / p95 motion-time error against the known warp.
 Then an agreement study: exact vs multires on many random take pairs, how often and by how much
 they differ. Growth: the exponent k in time ~ minutes^k between consecutive sizes.
 """
@@ -151,10 +149,8 @@ def run_pipeline(minutes: float, method: str) -> dict:
     ok = err[np.isfinite(est)]
     w = result.warps["both"]
     peak = peak_rss_mb()
-    from handsplice.motion.kinematics import forward_kinematics
-    fk_mb = sum(a.nbytes for mo in (body, hand) for a in forward_kinematics(mo)) / 2**20
     digest = hashlib.sha1(np.nan_to_num(est, nan=-1.0).tobytes()).hexdigest()[:12]
-    return {"fk_arrays_mb": fk_mb, "alignment_sha1": digest, "body_frames": body.n_frames, "hand_frames": hand.n_frames, "reps": reps, "wall_s": wall,
+    return {"alignment_sha1": digest, "body_frames": body.n_frames, "hand_frames": hand.n_frames, "reps": reps, "wall_s": wall,
             "timings": {key: round(v, 2) for key, v in result.timings.items()},
             "pass1_cells": int((w.pass1.hi - w.pass1.lo).sum()), "peak_rss_mb": peak,
             "inputs_rss_mb": base, "median_err_ms": float(np.median(ok) * 1000),
@@ -252,8 +248,8 @@ def main() -> None:
         print(f"{'min':>4} {'method':>9} {'body fr':>8} {'hand fr':>8} {'pass1 cells':>12} {'wall s':>8} {'peak MB':>8} "
               f"{'inputs MB':>9} {'med ms':>7} {'p95 ms':>7}  stages")
         pwalls, digests = {}, {}
-        for method in ("exact", "as_is"):
-            for mins in sizes:
+        for mins in sizes:  # exact and as_is back to back, so both run the same code
+            for method in ("exact", "as_is"):
                 if method == "exact" and mins > 20:
                     print(f"{mins:4g} {method:>9}  skipped: pass 1 alone would hold ~{0.3 * 2 * (mins * 60 * RATE) ** 2 / 2**30:.1f} GB")
                     continue
@@ -268,7 +264,7 @@ def main() -> None:
                     same = f", alignment identical to exact: {digests[mins]['exact'] == r['alignment_sha1']}"
                 print(f"{mins:4g} {method:>9} {r['body_frames']:>8} {r['hand_frames']:>8} {r['pass1_cells']:>12,} "
                       f"{r['wall_s']:8.2f} {r['peak_rss_mb']:8.0f} {r['inputs_rss_mb']:9.0f} {r['median_err_ms']:7.1f} "
-                      f"{r['p95_err_ms']:7.1f}  {r['timings']}, FK arrays {r['fk_arrays_mb']:.0f} MB{same}", flush=True)
+                      f"{r['p95_err_ms']:7.1f}  {r['timings']}{same}", flush=True)
         for label, pts in pwalls.items():
             if len(pts) > 1:
                 print(f"  growth exponent ({label}): {growth([p[0] for p in pts], [p[1] for p in pts])}")
