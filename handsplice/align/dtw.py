@@ -94,8 +94,8 @@ def unpack_band(packed: np.ndarray, lo: np.ndarray, hi: np.ndarray, m: int, fill
 _RING = 5  # rows i-1 .. i+3 of a wavefront step
 _WAVEFRONT_MIN_WIDTH = 48  # narrower rows go one at a time (bench/kernels.py)
 _DIAGONAL_MIN_LENGTH = 32  # mean anti-diagonal length from which the diagonal kernel pays
-_DIAG_GROUP = 8  # diagonals whose local costs are computed together (cache blocking)
-_DIAG_CHUNK = 256  # rows per cost chunk
+_DIAG_GROUP = 16  # diagonals whose local costs are computed together (cache blocking)
+_DIAG_CHUNK = 128  # rows per cost chunk
 _DIAG, _UP, _LEFT, _START = 0, 1, 2, 3
 
 
