@@ -93,7 +93,7 @@ def unpack_band(packed: np.ndarray, lo: np.ndarray, hi: np.ndarray, m: int, fill
 
 _RING = 5  # rows i-1 .. i+3 of a wavefront step
 _WAVEFRONT_MIN_WIDTH = 48  # narrower rows go one at a time (bench/kernels.py)
-_DIAGONAL_MIN_LENGTH = 32  # mean anti-diagonal length from which the diagonal kernel pays
+_DIAGONAL_MIN_LENGTH = 256  # mean anti-diagonal length from which the diagonal kernel pays (measured)
 _DIAG_GROUP = 16  # diagonals whose local costs are computed together (cache blocking)
 _DIAG_CHUNK = 128  # rows per cost chunk
 _DIAG, _UP, _LEFT, _START = 0, 1, 2, 3
@@ -819,8 +819,8 @@ def warm_up() -> None:
     for metric in ("sqeuclidean", "l1"):
         dtw(x, y, lo, hi, metric=metric)
     dtw(np.sign(x), np.sign(y), lo, hi, metric="l1")  # the bit-packed signs kernel
-    z = rng.normal(size=(80, 2))
-    dtw(z, z, *full_band(80, 80))  # the anti-diagonal kernel (long diagonals)
+    z = rng.normal(size=(2 * _DIAGONAL_MIN_LENGTH + 8, 1))
+    dtw(z, z, *full_band(len(z), len(z)))  # the anti-diagonal kernel (diagonals long enough)
     q = rng.normal(size=(5, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     dtw(q[:4], q, lo, hi, metric="quat_angle", open_begin=True, open_end=True)
