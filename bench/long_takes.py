@@ -201,6 +201,19 @@ def agreement_study(count: int) -> None:
               f"rows differing max {max(s['rows_differing'] for s in stats):.4f}, "
               f"max column difference {max(s['max_col_diff'] for s in stats):.0f} cells")
     print(f"  multires visits {np.mean([s['cells_ratio'] for s in stats]):.3f} of the exact band's cells on average")
+    # The worst case for any coarse-to-fine search: white noise, where averaging pairs of frames
+    # keeps nothing of the fine cost landscape.
+    same, excess = 0, []
+    for _ in range(count // 2):
+        n, m = int(rng.integers(300, 1500)), int(rng.integers(300, 1500))
+        x, y = rng.normal(size=(n, 3)), rng.normal(size=(m, 3))
+        lo, hi = sakoe_chiba(n, m, max(abs(n - m) + 2, int(0.3 * max(n, m))))
+        e, f = dtw(x, y, lo, hi), dtw_multires(x, y, lo, hi, exact_cells=5000)
+        same += bool(np.array_equal(e.path, f.path))
+        if f.distance > e.distance:
+            excess.append(f.distance / e.distance - 1)
+    print(f"  white noise (no structure to coarsen), {count // 2} pairs: identical path {same}/{count // 2}; "
+          f"distance excess median {np.median(excess) if excess else 0:.1e}, max {max(excess) if excess else 0:.1e}")
 
 
 def main() -> None:
