@@ -349,24 +349,33 @@ def _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin):
 
 
 @njit(cache=True, nogil=True)
-def _group(lo, hi, i, rows):
-    """Rows in the step starting at row i: row 0 alone, then `rows` at a time while they fit and
-    the band is wide enough for the wavefront to repay its edge handling."""
-    if rows != 4 or i == 0 or i + 4 > lo.shape[0]:
-        return 1
-    for r in range(4):
-        if hi[i + r] - lo[i + r] < _WAVEFRONT_MIN_WIDTH:
-            return 1
-    return 4
+def _wide4(lo, hi, i):
+    """Are rows i .. i+3 all wide enough for the wavefront to repay its edge handling?"""
+    return (hi[i] - lo[i] >= _WAVEFRONT_MIN_WIDTH and hi[i + 1] - lo[i + 1] >= _WAVEFRONT_MIN_WIDTH
+            and hi[i + 2] - lo[i + 2] >= _WAVEFRONT_MIN_WIDTH and hi[i + 3] - lo[i + 3] >= _WAVEFRONT_MIN_WIDTH)
+
+
+@njit(cache=True, nogil=True)
+def _narrow_features(x, yt, lo, hi, offs, metric, buf, open_begin, dirs, R):
+    """Row by row with nothing else in the loop (bands too narrow for the wavefront, or the
+    row-major reference): a third less per-row overhead than going through the general loop."""
+    _row_cost(x, yt, 0, lo[0], hi[0], metric, buf[0])
+    _first_row(R, dirs, offs, lo, buf[0], open_begin)
+    for i in range(1, lo.shape[0]):
+        _row_cost(x, yt, i, lo[i], hi[i], metric, buf[0])
+        _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
 
 
 @njit(cache=True, nogil=True)
 def _forward_features(x, yt, lo, hi, offs, metric, buf, open_begin, dirs, R, rows, rowmin):
     """Forward pass from float features: local costs of a step's rows, then their DP."""
     n = lo.shape[0]
+    if rowmin.shape[0] == 0 and (rows == 1 or buf.shape[1] < _WAVEFRONT_MIN_WIDTH):
+        _narrow_features(x, yt, lo, hi, offs, metric, buf, open_begin, dirs, R)
+        return
     i = 0
     while i < n:
-        g = _group(lo, hi, i, rows)
+        g = 4 if rows == 4 and i > 0 and i + 4 <= n and _wide4(lo, hi, i) else 1  # row 0 alone
         for r in range(g):
             _row_cost(x, yt, i + r, lo[i + r], hi[i + r], metric, buf[r])
         if g == 1 and i > 0 and rowmin.shape[0] == 0:  # narrow bands: one call deep (calls cost ~100 ns)
@@ -377,12 +386,24 @@ def _forward_features(x, yt, lo, hi, offs, metric, buf, open_begin, dirs, R, row
 
 
 @njit(cache=True, nogil=True)
+def _narrow_bits(xb, ybt, lo, hi, offs, buf, open_begin, dirs, R):
+    _row_cost_bits(xb, ybt, 0, lo[0], hi[0], buf[0])
+    _first_row(R, dirs, offs, lo, buf[0], open_begin)
+    for i in range(1, lo.shape[0]):
+        _row_cost_bits(xb, ybt, i, lo[i], hi[i], buf[0])
+        _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
+
+
+@njit(cache=True, nogil=True)
 def _forward_bits(xb, ybt, lo, hi, offs, buf, open_begin, dirs, R, rows, rowmin):
     """Forward pass from bit-packed ternary signs (l1)."""
     n = lo.shape[0]
+    if rowmin.shape[0] == 0 and (rows == 1 or buf.shape[1] < _WAVEFRONT_MIN_WIDTH):
+        _narrow_bits(xb, ybt, lo, hi, offs, buf, open_begin, dirs, R)
+        return
     i = 0
     while i < n:
-        g = _group(lo, hi, i, rows)
+        g = 4 if rows == 4 and i > 0 and i + 4 <= n and _wide4(lo, hi, i) else 1  # row 0 alone
         for r in range(g):
             _row_cost_bits(xb, ybt, i + r, lo[i + r], hi[i + r], buf[r])
         if g == 1 and i > 0 and rowmin.shape[0] == 0:
@@ -393,12 +414,22 @@ def _forward_bits(xb, ybt, lo, hi, offs, buf, open_begin, dirs, R, rows, rowmin)
 
 
 @njit(cache=True, nogil=True)
+def _narrow_packed(cost, lo, hi, offs, open_begin, dirs, R):
+    _first_row(R, dirs, offs, lo, cost[offs[0]:offs[1]], open_begin)
+    for i in range(1, lo.shape[0]):
+        _row_span(R, dirs, offs, lo, hi, i, cost[offs[i]:offs[i + 1]], lo[i], hi[i], np.inf)
+
+
+@njit(cache=True, nogil=True)
 def _forward_packed(cost, lo, hi, offs, open_begin, dirs, R, rows, rowmin):
     """Forward pass over caller-supplied packed local costs (rows are views, no copies)."""
     n = lo.shape[0]
+    if rowmin.shape[0] == 0 and (rows == 1 or R.shape[1] < _WAVEFRONT_MIN_WIDTH):
+        _narrow_packed(cost, lo, hi, offs, open_begin, dirs, R)
+        return
     i = 0
     while i < n:
-        g = _group(lo, hi, i, rows)
+        g = 4 if rows == 4 and i > 0 and i + 4 <= n and _wide4(lo, hi, i) else 1  # row 0 alone
         if g == 4:
             _rows4(R, dirs, offs, lo, hi, i, cost[offs[i]:offs[i + 1]], cost[offs[i + 1]:offs[i + 2]],
                    cost[offs[i + 2]:offs[i + 3]], cost[offs[i + 3]:offs[i + 4]])
