@@ -214,6 +214,7 @@ def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
     hand_pos, hand_rot = forward_kinematics(hand, joints=_tracked(hand_arms, hand_torso))
     body_tracks = {s: arm_track(body, body_arms[s], body_pos, body_rot, body_torso) for s in sides}
     hand_tracks = {s: arm_track(hand, hand_arms[s], hand_pos, hand_rot, hand_torso) for s in sides}
+    del body_pos, body_rot, hand_pos, hand_rot  # long takes: hundreds of MB the tracks no longer need
     lap("features")
 
     groups = [[s] for s in sides] if opts.per_side_warp else [sides]

@@ -154,20 +154,28 @@ def _palms_matched(body: list[ArmTrack], hand: list[ArmTrack], cols: np.ndarray)
 
 def _pass2_cost(b2, h2, fb, fh, lo, hi, s: Settings) -> np.ndarray:
     """Palm angle (the paper's pass 2) plus the orientation features, each scaled to its median
-    in the band. Built in place: long takes have tens of millions of cells here."""
+    in the band. Built in place, one side at a time: long takes have tens of millions of cells."""
     cost = band_cost(fb, fh, lo, hi, metric="sqeuclidean")
     cost *= (1 - s.palm_weight) / (_median(cost) + 1e-9)
-    palm = None
+    scale = s.palm_weight / (_palm_angle_median(b2, h2, lo, hi) + 1e-9)
     for tb, th in zip(b2, h2):
         side = band_cost(tb.palm, th.palm, lo, hi, metric="quat_angle")
-        if palm is None:
-            palm = side
-        else:
-            palm += side
-            del side
-    palm *= s.palm_weight / (_median(palm) + 1e-9)
-    cost += palm
+        side *= scale
+        cost += side
+        del side
     return cost
+
+
+def _palm_angle_median(b2, h2, lo, hi, samples: int = 100_000) -> float:
+    """Median over the band of the palm angles summed over the arms, from a fixed sample of cells."""
+    rng = np.random.default_rng(0)
+    rows = rng.integers(0, len(lo), samples)
+    cols = lo[rows] + (rng.random(samples) * (hi[rows] - lo[rows])).astype(np.int64)
+    total = np.zeros(samples)
+    for tb, th in zip(b2, h2):
+        dots = np.abs(np.sum(tb.palm[rows] * th.palm[cols], axis=1))
+        total += 2 * np.arccos(np.minimum(dots, 1.0))
+    return float(np.median(total))
 
 
 def _median(x: np.ndarray) -> float:
