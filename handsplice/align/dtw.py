@@ -444,9 +444,21 @@ def _forward_packed(cost, lo, hi, offs, open_begin, dirs, R, rows, rowmin):
 
 
 @njit(cache=True, nogil=True)
-def _band_cost(x, yt, lo, hi, offs, metric, out):
+def _band_cost(x, y, lo, hi, offs, metric, out, block):
+    """Row by row, from a transposed copy of only the block of y's frames the band is in (the
+    (d, m) copy of all of y would be as large as y: 160 MB for 20 minutes of pass-2 features)."""
+    m = y.shape[0]
+    width = block.shape[1]
+    b0 = 0
+    b1 = 0
     for i in range(lo.shape[0]):
-        _row_cost(x, yt, i, lo[i], hi[i], metric, out[offs[i]:offs[i + 1]])
+        if lo[i] < b0 or hi[i] > b1:  # move the block to start at this row's first column
+            b0 = lo[i]
+            b1 = min(m, b0 + width)
+            for j in range(b0, b1):
+                for t in range(y.shape[1]):
+                    block[t, j - b0] = y[j, t]
+        _row_cost(x, block, i, lo[i] - b0, hi[i] - b0, metric, out[offs[i]:offs[i + 1]])
 
 
 @njit(cache=True, nogil=True)
@@ -717,10 +729,17 @@ def _prepare(x, y, lo, hi, metric):
 
 def band_cost(x, y, lo, hi, metric: str = "sqeuclidean") -> np.ndarray:
     """Local costs of every band cell, packed (length = cells in band)."""
-    x, yt, lo, hi, code = _prepare(x, y, lo, hi, metric)
+    x = _features(x, "x")
+    y = _features(y, "y")
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(f"x and y must have the same feature dimension, got {x.shape[1]} and {y.shape[1]}")
+    code = _metric_code(metric, x.shape[1])
+    lo, hi = check_band(lo, hi, len(x), len(y))
     offs = band_offsets(lo, hi)
     out = np.empty(offs[-1], np.float64)
-    _band_cost(x, yt, lo, hi, offs, code, out)
+    width = int((hi - lo).max())
+    block = np.empty((y.shape[1], min(len(y), max(4 * width, 4096))), np.float64)
+    _band_cost(x, y, lo, hi, offs, code, out, block)
     return out
 
 
