@@ -10,6 +10,7 @@ class Settings:
     search_fps: float = 15.0  # grid of the capture-frame search
     coarse_fps: float = 30.0  # grid of pass 1
     fine_fps: float = 120.0  # grid of pass 2 (capped by the clips' own rates)
+    fine_max_rows: int = 80_000  # long takes: pass 2's grid comes down to keep to this (never below 60 Hz)
     smooth_s: float = 0.04  # Gaussian sigma of the derivative filter, seconds
     pass1_value_weight: float = 2.0  # weight of normalised orientations beside the signs in pass 1
     dead_zone: float = 0.1  # derivative values under this fraction of their RMS have sign 0

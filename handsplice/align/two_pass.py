@@ -113,7 +113,10 @@ def _two_passes(body, hand, n_body, n_hand, c: TimeConstraints, s: Settings, rot
     pass1 = PassResult(rate1, r1.distance, r1.path, lo1, hi1, len(f_body), len(f_hand))
 
     # Pass 2: within phases, in a narrow band around pass 1.
-    rate2 = min(s.fine_fps, max(body[0].fps, hand[0].fps))
+    # 120 Hz, or the clips' own rate if lower; long takes come down towards 60 Hz to keep pass 2's
+    # band (and its memory) bounded: fine_max_rows body rows at most, while that is above 60 Hz.
+    duration = (n_body - 1) / body[0].fps
+    rate2 = min(s.fine_fps, max(body[0].fps, hand[0].fps), max(s.fine_max_rows / max(duration, 1e-9), 2 * s.coarse_fps))
     b2, h2 = resampled(body, n_body, rate2), resampled(hand, n_hand, rate2)
     n2, m2 = b2[0].n_frames, h2[0].n_frames
     coarse_cols = fit_warp(soft_signs(b1, rate1, s), soft_signs(h1, rate1, s), r1.path, len(f_body), rate1, s)
