@@ -52,13 +52,16 @@ def wide_problem(draw):
     """Bands wide enough for the wavefront (rows of 48+ cells), with ragged edges."""
     n, m = draw(st.integers(5, 90)), draw(st.integers(50, 140))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    kind = draw(st.sampled_from(["normal", "ternary", "ties"]))
+    kind = draw(st.sampled_from(["normal", "ternary", "ties", "averaged signs"]))
     d = draw(st.integers(1, 13))
     if kind == "normal":
         x, y = rng.normal(size=(n, d)), rng.normal(size=(m, d))
+    elif kind == "averaged signs":  # multires' coarse levels: signs averaged over 2, 4, 8 frames
+        k = draw(st.sampled_from([2, 4, 8]))
+        x, y = rng.integers(-k, k + 1, (n, d)) / k, rng.integers(-k, k + 1, (m, d)) / draw(st.sampled_from([1, k]))
     else:
         x, y = rng.integers(-1, 2, (n, d)).astype(float), rng.integers(-1, 2, (m, d)).astype(float)
-    metric = "l1" if kind == "ternary" else draw(st.sampled_from(["sqeuclidean", "l1"]))
+    metric = "l1" if kind in ("ternary", "averaged signs") else draw(st.sampled_from(["sqeuclidean", "l1"]))
     band = draw(st.sampled_from(["full", "ragged", "monotone"]))
     if band == "full":
         lo, hi = full_band(n, m)
@@ -92,7 +95,7 @@ def test_fast_kernels_and_bit_packed_signs_equal_the_row_major_kernel(problem):
     np.testing.assert_array_equal(packed.path, ref.path)
     c = kernel.unpack_band(cost, lo, hi, len(y))
     assert ref.distance == pytest.approx(brute_distance(c, lo, hi, open_begin, open_end), rel=1e-12)
-    if metric == "l1" and np.isin(x, (-1, 0, 1)).all():  # the bit-packed path, against floats
+    if metric == "l1" and np.abs(x).max() <= 1 and np.abs(y).max() <= 1:  # bit-packed values, against floats
         doubled = dtw(2 * x, 2 * y, lo, hi, metric, open_begin, open_end)
         assert doubled.distance == 2 * fast.distance
         np.testing.assert_array_equal(doubled.path, fast.path)

@@ -10,7 +10,7 @@ asks for one. Long takes under a narrow band cost megabytes, not gigabytes.
 Speed (bench/kernels.py): on monotone bands with long anti-diagonals (Sakoe-Chiba, windows around
 a path) the DP runs diagonal by diagonal, each one a vector loop with no dependency chain; other
 bands advance four rows together as a wavefront, so four independent min+add chains overlap. l1
-over ternary signs (pass 1) compares bit-packed signs with XOR + popcount. All kernels give the
+over ternary signs (pass 1) and their averages compares bit-packed values with XOR + popcount. All kernels give the
 same distance and path, bit for bit, as the plain row-major loop.
 
 Recurrence (symmetric1): D[i, j] = c[i, j] + min(D[i-1, j], D[i, j-1], D[i-1, j-1]).
@@ -186,10 +186,11 @@ def _row_cost(x, yt, i, jlo, jhi, metric, out):
 
 
 @njit(cache=True, nogil=True)
-def _row_cost_bits(xb, ybt, i, jlo, jhi, out):
-    """l1 between ternary signs packed as bits (a positive and a negative plane per value):
-    |a - b| = [pos bits differ] + [neg bits differ], so one XOR + popcount per 64 bits. The sums
-    are small integers, hence exactly the float l1 of the unpacked signs."""
+def _row_cost_bits(xb, ybt, i, jlo, jhi, scale, out):
+    """l1 between values on a grid of 1/k in [-1, 1] (k = 1: ternary signs; k = 2, 4, ...: signs
+    averaged over 2, 4, ... frames, multires' coarse levels), each as a thermometer code of 2k
+    bits: |a - b| = (bits that differ) / k, so one XOR + popcount per 64 bits. The sums are small
+    integers and scale = 1/k a power of two, hence exactly the float l1 of the values."""
     w = jhi - jlo
     xv = xb[i, 0]
     yr = ybt[0, jlo:jhi]
@@ -200,6 +201,9 @@ def _row_cost_bits(xb, ybt, i, jlo, jhi, out):
         yr = ybt[t, jlo:jhi]
         for k in range(w):
             out[k] += np.float64(_popcount(xv ^ yr[k]))
+    if scale != 1.0:
+        for k in range(w):
+            out[k] *= scale
 
 
 @njit(cache=True, nogil=True)
@@ -386,26 +390,26 @@ def _forward_features(x, yt, lo, hi, offs, metric, buf, open_begin, dirs, R, row
 
 
 @njit(cache=True, nogil=True)
-def _narrow_bits(xb, ybt, lo, hi, offs, buf, open_begin, dirs, R):
-    _row_cost_bits(xb, ybt, 0, lo[0], hi[0], buf[0])
+def _narrow_bits(xb, ybt, scale, lo, hi, offs, buf, open_begin, dirs, R):
+    _row_cost_bits(xb, ybt, 0, lo[0], hi[0], scale, buf[0])
     _first_row(R, dirs, offs, lo, buf[0], open_begin)
     for i in range(1, lo.shape[0]):
-        _row_cost_bits(xb, ybt, i, lo[i], hi[i], buf[0])
+        _row_cost_bits(xb, ybt, i, lo[i], hi[i], scale, buf[0])
         _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
 
 
 @njit(cache=True, nogil=True)
-def _forward_bits(xb, ybt, lo, hi, offs, buf, open_begin, dirs, R, rows, rowmin):
-    """Forward pass from bit-packed ternary signs (l1)."""
+def _forward_bits(xb, ybt, scale, lo, hi, offs, buf, open_begin, dirs, R, rows, rowmin):
+    """Forward pass from bit-packed values (l1, see _row_cost_bits)."""
     n = lo.shape[0]
     if rowmin.shape[0] == 0 and (rows == 1 or buf.shape[1] < _WAVEFRONT_MIN_WIDTH):
-        _narrow_bits(xb, ybt, lo, hi, offs, buf, open_begin, dirs, R)
+        _narrow_bits(xb, ybt, scale, lo, hi, offs, buf, open_begin, dirs, R)
         return
     i = 0
     while i < n:
         g = 4 if rows == 4 and i > 0 and i + 4 <= n and _wide4(lo, hi, i) else 1  # row 0 alone
         for r in range(g):
-            _row_cost_bits(xb, ybt, i + r, lo[i + r], hi[i + r], buf[r])
+            _row_cost_bits(xb, ybt, i + r, lo[i + r], hi[i + r], scale, buf[r])
         if g == 1 and i > 0 and rowmin.shape[0] == 0:
             _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
         else:
@@ -518,7 +522,7 @@ def _diagonals(lo, hi):
 
 
 @njit(cache=True, nogil=True)
-def _forward_diag(xt, yrt, xbt, ybrt, lo, s, e, doffs, metric, open_begin, dirs, last, cbuf, B, chunk):
+def _forward_diag(xt, yrt, xbt, ybrt, scale, lo, s, e, doffs, metric, open_begin, dirs, last, cbuf, B, chunk):
     """Forward pass diagonal by diagonal. xt (d, n) and yrt (d, m) (y reversed) hold float
     features; for metric 4 (bit-packed signs) xbt, ybrt hold the words instead. Fills dirs and
     `last` (D of row n-1, from column lo[n-1]).
@@ -555,6 +559,9 @@ def _forward_diag(xt, yrt, xbt, ybrt, lo, s, e, doffs, metric, open_begin, dirs,
                         yr = ybrt[t, q:q + w]
                         for k in range(w):
                             c[k] += np.float64(_popcount(xr[k] ^ yr[k]))
+                    if scale != 1.0:
+                        for k in range(w):
+                            c[k] *= scale
                 elif metric == 3 or metric == 2:
                     d = xt.shape[0]
                     xr = xt[0, sa:ea]
@@ -743,16 +750,66 @@ def band_cost(x, y, lo, hi, metric: str = "sqeuclidean") -> np.ndarray:
     return out
 
 
-def _signs_bits(a: np.ndarray) -> np.ndarray | None:
-    """(n, w) uint64 bit planes (positive, negative) of ternary signs, or None when a holds any
-    other value (then l1 runs on floats)."""
-    pos, neg = a == 1.0, a == -1.0
-    if not (pos | neg | (a == 0.0)).all():
+
+
+@njit(cache=True, nogil=True)
+def _grid_of(a):
+    """Smallest k in 1, 2, 4 with every value of a on the grid of 1/k within [-1, 1], else 0.
+    (One branch-free pass: these arrays are whole takes.)"""
+    outside = 0
+    off1 = 0
+    off2 = 0
+    off4 = 0
+    for v in a.ravel():
+        outside += (v < -1.0) | (v > 1.0)
+        off1 += v != np.floor(v)
+        off2 += 2.0 * v != np.floor(2.0 * v)
+        off4 += 4.0 * v != np.floor(4.0 * v)
+    if outside:
+        return 0
+    return 1 if off1 == 0 else 2 if off2 == 0 else 4 if off4 == 0 else 0
+
+
+@njit(cache=True, nogil=True)
+def _level_bits(a, k, out):
+    """Thermometer codes: for each value v = a * k in [-k, k], bit [v >= t] for t = -k+1 .. k
+    (plane p = t + k - 1 of dimension j is bit p * d + j of the row), so the Hamming distance
+    of two codes is |v_a - v_b|. out: (n, words) uint64."""
+    n, d = a.shape
+    v = np.empty(d, np.int64)
+    for i in range(n):
+        for j in range(d):
+            v[j] = np.int64(np.rint(a[i, j] * k))
+        row = out[i]
+        row[:] = 0
+        word = np.uint64(0)
+        bit = 0
+        for p in range(2 * k):
+            threshold = p - k + 1
+            for j in range(d):
+                word |= np.uint64(v[j] >= threshold) << np.uint64(bit & 63)
+                bit += 1
+                if bit & 63 == 0:
+                    row[(bit >> 6) - 1] = word
+                    word = np.uint64(0)
+        if bit & 63:
+            row[bit >> 6] = word
+
+
+def _bits_for_l1(x: np.ndarray, y: np.ndarray):
+    """(xb, yb, 1/k) when x and y both lie on a grid of 1/k (ternary signs, or their averages
+    over 2 or 4 frames), else None (then l1 runs on floats)."""
+    kx = _grid_of(x)
+    ky = _grid_of(y) if kx else 0
+    if not ky:
         return None
-    bits = np.packbits(np.hstack([pos, neg]), axis=1, bitorder="little")
-    words = -(-bits.shape[1] // 8)
-    bits = np.pad(bits, ((0, 0), (0, 8 * words - bits.shape[1])))
-    return np.ascontiguousarray(bits).view(np.uint64)
+    k = max(kx, ky)
+    words = -(-2 * k * x.shape[1] // 64)
+    xb = np.empty((len(x), words), np.uint64)
+    yb = np.empty((len(y), words), np.uint64)
+    _level_bits(x, k, xb)
+    _level_bits(np.ascontiguousarray(y), k, yb)
+    return xb, yb, 1.0 / k
 
 
 def _run(forward, args: tuple, lo, hi, offs, open_begin, open_end, m: int) -> DTWResult:
@@ -785,7 +842,7 @@ def _diagonal_pays(lo, hi) -> bool:
     return int((hi - lo).sum()) >= _DIAGONAL_MIN_LENGTH * (len(lo) - 1 + int(hi[-1]))
 
 
-def _run_diag(x, yt, xb, yb, lo, hi, code, open_begin, open_end) -> DTWResult | None:
+def _run_diag(x, yt, xb, yb, scale, lo, hi, code, open_begin, open_end) -> DTWResult | None:
     n, m = len(lo), yt.shape[1]
     s, e = _diagonals(lo, hi)
     doffs = band_offsets(s, e)
@@ -796,10 +853,12 @@ def _run_diag(x, yt, xb, yb, lo, hi, code, open_begin, open_end) -> DTWResult | 
     none_f, none_b = np.zeros((1, 1)), np.zeros((1, 1), np.uint64)
     if yb is not None:
         xbt, ybrt = np.ascontiguousarray(xb.T), np.ascontiguousarray(yb[::-1].T)
-        _forward_diag(none_f, none_f, xbt, ybrt, lo, s, e, doffs, 4, bool(open_begin), dirs, last, cbuf, B, _DIAG_CHUNK)
+        _forward_diag(none_f, none_f, xbt, ybrt, scale, lo, s, e, doffs, 4, bool(open_begin), dirs, last, cbuf, B,
+                      _DIAG_CHUNK)
     else:
         xt, yrt = np.ascontiguousarray(x.T), np.ascontiguousarray(yt[:, ::-1])
-        _forward_diag(xt, yrt, none_b, none_b, lo, s, e, doffs, code, bool(open_begin), dirs, last, cbuf, B, _DIAG_CHUNK)
+        _forward_diag(xt, yrt, none_b, none_b, 1.0, lo, s, e, doffs, code, bool(open_begin), dirs, last, cbuf, B,
+                      _DIAG_CHUNK)
     if open_end:
         jend = int(lo[n - 1] + np.argmin(last))
     else:
@@ -830,19 +889,20 @@ def dtw(x, y, lo, hi, metric: str = "sqeuclidean", open_begin: bool = False, ope
 
     metric: "sqeuclidean", "euclidean", "l1", or "quat_angle" (x, y unit quaternions (., 4);
     cost = rotation angle between them in radians, 2 arccos(min(1, |<x, y>|)), sign-blind).
-    l1 over ternary signs (every value -1, 0 or 1, as pass 1 compares) runs on bit-packed signs,
-    with the identical result. Memory: one byte per band cell plus five rows."""
+    l1 over ternary signs (every value -1, 0 or 1, as pass 1 compares), or over their averages
+    on a grid of 1/2, 1/4, 1/8 (multires' coarse levels), runs on bit-packed values, with the
+    identical result. Memory: one byte per band cell plus five rows."""
     x, yt, lo, hi, code = _prepare(x, y, lo, hi, metric)
     offs = band_offsets(lo, hi)
-    xb = _signs_bits(x) if code == 2 else None
-    yb = _signs_bits(yt.T) if xb is not None else None
+    bits = _bits_for_l1(x, yt.T) if code == 2 else None
+    xb, yb, scale = bits if bits is not None else (None, None, 1.0)
     if _DIAGONAL and _diagonal_pays(lo, hi):
-        result = _run_diag(x, yt, xb, yb, lo, hi, code, open_begin, open_end)
+        result = _run_diag(x, yt, xb, yb, scale, lo, hi, code, open_begin, open_end)
         if result is not None:
             return result  # None: no finite path; the row kernel below says why
     buf = np.empty((4, int((hi - lo).max())), np.float64)
     if yb is not None:
-        return _run(_forward_bits, (xb, np.ascontiguousarray(yb.T), lo, hi, offs, buf), lo, hi, offs,
+        return _run(_forward_bits, (xb, np.ascontiguousarray(yb.T), scale, lo, hi, offs, buf), lo, hi, offs,
                     open_begin, open_end, yt.shape[1])
     return _run(_forward_features, (x, yt, lo, hi, offs, code, buf), lo, hi, offs, open_begin, open_end, yt.shape[1])
 
