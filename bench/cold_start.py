@@ -73,7 +73,7 @@ def child(warm: bool) -> None:
 def spawn(cache_dir: str, warm: bool) -> dict:
     env = {"NUMBA_CACHE_DIR": cache_dir, "PATH": "/usr/bin:/bin"}
     p = subprocess.run([sys.executable, __file__, "--child", "warm" if warm else "cold"], env=env,
-                       capture_output=True, text=True, timeout=600)
+                       capture_output=True, text=True, timeout=600, check=False)
     if p.returncode != 0:
         raise SystemExit(p.stderr)
     return json.loads(p.stdout.strip().splitlines()[-1])

@@ -33,7 +33,7 @@ from numba import njit
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from handsplice.align import dtw as kernel  # noqa: E402
+from handsplice.align import dtw as kernel
 
 PEER_N = 4000  # tslearn / dtw-python allocate n x m: 128 MB here, 3.2 GB at n = 20000
 
@@ -131,7 +131,7 @@ def run_case(label, d, n, r, libs, reps, rng, table):
     times = {name: np.inf for name in libs}
     for _ in range(reps):  # interleaved, best of reps
         for name in libs:
-            t, results[name] = timed(lambda: LIBS[name](x, y, r), 1)
+            t, results[name] = timed(lambda name=name: LIBS[name](x, y, r), 1)
             times[name] = min(times[name], t)
     ref_dist, ref_path = results["ours"]
     for name in libs:
@@ -167,7 +167,7 @@ def main() -> None:
         headline[d] = (times["ours"] / cells * 1e9, times["dtaidistance"] / cells * 1e9)
         run_case("band 10 fr", d, 10 * big, 10, ["ours", "dtaidistance"], reps, rng, table)
 
-    print("\nreferences (n = %d, band 5%%, interleaved, best of %d):" % (big, reps + 2))
+    print(f"\nreferences (n = {big}, band 5%, interleaved, best of {reps + 2}):")
     r = big // 20
     lo, hi = band(big, r)
     cells = int((hi - lo).sum())
@@ -179,9 +179,9 @@ def main() -> None:
         best = {"default": np.inf, "wavefront": np.inf, "row-major": np.inf, "chain floor": np.inf}
         for _ in range(reps + 2):
             for kind in KERNELS:
-                best[kind] = min(best[kind], timed(lambda: ours(x, y, r, kind), 1)[0])
+                best[kind] = min(best[kind], timed(lambda kind=kind, x=x, y=y: ours(x, y, r, kind), 1)[0])
             if d == 1:
-                best["chain floor"] = min(best["chain floor"], timed(lambda: chain_floor(x1, y1, r), 1)[0])
+                best["chain floor"] = min(best["chain floor"], timed(lambda x1=x1, y1=y1: chain_floor(x1, y1, r), 1)[0])
         if d == 1:
             assert abs(chain_floor(x1, y1, r) - ours(x, y, r)[0]) <= 1e-9 * ours(x, y, r)[0]
             floors["chain"] = best["chain floor"] / cells * 1e9

@@ -35,7 +35,7 @@ import psutil
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from handsplice.motion.bvh import read_bvh  # noqa: E402
+from handsplice.motion.bvh import read_bvh
 
 MOCAP = ROOT.parent / "shared" / "data" / "mocap"
 BODY = MOCAP / "body_cmu_19_09_conversation_explain_gestures_walk.bvh"
@@ -183,8 +183,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="handsplice-load-") as data:
         proc = start_server(Path(data), port)
         try:
-            with httpx.Client(base_url=base, timeout=120) as c:  # one job first: workers and caches warm
-                asyncio.run(load(base, 1, 1))
+            asyncio.run(load(base, 1, 1))  # one job first: workers and caches warm
             r = asyncio.run(load(base, args.jobs, args.concurrency))
             print(f"load: {r['jobs']} jobs, {args.concurrency} clients, 2 workers: {r['wall_s']:.1f} s, "
                   f"{r['jobs_per_min']:.1f} jobs/min, 0 errors, every result checked")

@@ -34,10 +34,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from handsplice.align.band import sakoe_chiba  # noqa: E402
-from handsplice.align.dtw import dtw, warm_up  # noqa: E402
-from handsplice.align.features import dead_zone_signs, smoothed_derivatives  # noqa: E402
-from handsplice.align.multires import dtw_auto  # noqa: E402
+from handsplice.align.band import sakoe_chiba
+from handsplice.align.dtw import dtw, warm_up
+from handsplice.align.features import dead_zone_signs, smoothed_derivatives
+from handsplice.align.multires import dtw_auto
 
 RATE = 30.0  # pass 1's grid
 BODY_FPS, HAND_FPS = 60.0, 120.0
@@ -92,7 +92,7 @@ def run_kernel(minutes: float, method: str) -> dict:
     rng = np.random.default_rng(int(minutes * 1000))
     x, y = synthetic_take(minutes, rng)
     n, m = len(x), len(y)
-    lo, hi = sakoe_chiba(n, m, max(int(math.ceil(0.3 * max(n, m))), abs(n - m) + 2, 3))
+    lo, hi = sakoe_chiba(n, m, max(math.ceil(0.3 * max(n, m)), abs(n - m) + 2, 3))
     warm_up()
     base = current_rss_mb()
     reset_peak_rss()
@@ -120,9 +120,10 @@ def _agreement(fast_path, exact_path, fast_d, exact_d, n) -> dict:
 
 def looped_pair(minutes: float):
     from pairs import make_pair
+
     from handsplice.motion import Motion
     pair = make_pair("cmu_01_03_climb", seed=0)
-    reps = max(1, int(round(minutes * 60 * BODY_FPS / pair.body.n_frames)))
+    reps = max(1, round(minutes * 60 * BODY_FPS / pair.body.n_frames))
 
     def tile(mo):
         return Motion(mo.joints, mo.frame_time, np.tile(mo.data, (reps, 1)), f"{mo.name}_x{reps}")
@@ -165,7 +166,7 @@ def one(kind: str, minutes: float, method: str) -> None:
 def spawn(kind: str, minutes: float, method: str) -> dict:
     cmd = [sys.executable, __file__, "--one", kind, str(minutes), method]
     try:
-        p = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S)
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S, check=False)
     except subprocess.TimeoutExpired:
         return {"error": f"timeout after {TIMEOUT_S} s"}
     if p.returncode != 0:
@@ -188,7 +189,7 @@ def agreement_study(count: int) -> None:
     for _ in range(count):
         x, y = synthetic_take(float(rng.uniform(0.5, 3.0)), rng)
         n, m = len(x), len(y)
-        lo, hi = sakoe_chiba(n, m, max(int(math.ceil(0.3 * max(n, m))), abs(n - m) + 2, 3))
+        lo, hi = sakoe_chiba(n, m, max(math.ceil(0.3 * max(n, m)), abs(n - m) + 2, 3))
         e = dtw(x, y, lo, hi, "l1", True, True)
         f = dtw_multires(x, y, lo, hi, "l1", True, True, exact_cells=200_000)
         stats.append(_agreement(f.path, e.path, f.distance, e.distance, n) | {"cells_ratio": f.cells / e.cells})

@@ -174,9 +174,9 @@ def _row_cost(x, yt, i, jlo, jhi, metric, out):
                 e = xd - yd[k]
                 out[k] = acc + e * e
             t += 4
-        for t in range(t, d):
-            xv = x[i, t]
-            yr = yt[t, jlo:jhi]
+        for u in range(t, d):
+            xv = x[i, u]
+            yr = yt[u, jlo:jhi]
             for k in range(w):
                 e = xv - yr[k]
                 out[k] += e * e
