@@ -40,26 +40,24 @@ class SpliceResult:
     time_constraints: TimeConstraints | None = None
 
 
-def _pydantic_message(e: ValidationError) -> str:
-    return "; ".join(f"{'.'.join(str(p) for p in err['loc']) or '(root)'}: {err['msg']}" for err in e.errors())
+def _validated(model, value, error, where: str):
+    """`value` as `model` (a dict, None for the defaults, or already a model); a pydantic error
+    becomes `error` naming every field at fault."""
+    if isinstance(value, model):
+        return value
+    try:
+        return model.model_validate(value or {})
+    except ValidationError as e:
+        message = "; ".join(f"{'.'.join(str(p) for p in err['loc']) or '(root)'}: {err['msg']}" for err in e.errors())
+        raise error(message, where=where) from None
 
 
 def parse_options(options: dict | SpliceOptions | None) -> SpliceOptions:
-    if isinstance(options, SpliceOptions):
-        return options
-    try:
-        return SpliceOptions.model_validate(options or {})
-    except ValidationError as e:
-        raise OptionsError(_pydantic_message(e), where="options") from None
+    return _validated(SpliceOptions, options, OptionsError, "options")
 
 
 def parse_constraints(constraints: dict | Constraints | None) -> Constraints:
-    if isinstance(constraints, Constraints):
-        return constraints
-    try:
-        return Constraints.model_validate(constraints or {})
-    except ValidationError as e:
-        raise ConstraintError(_pydantic_message(e), where="constraints") from None
+    return _validated(Constraints, constraints, ConstraintError, "constraints")
 
 
 def time_constraints(c: Constraints, body_frames: int, body_fps: float,
