@@ -59,7 +59,8 @@ def _pass1_dtw(body_f, hand_f, lo, hi, s: Settings):
 
 def pass1_features(body: list[ArmTrack], hand: list[ArmTrack], n_body: int, n_hand: int,
                    rotation: Rotation, rate: float, s: Settings) -> tuple[np.ndarray, np.ndarray]:
-    """Pass-1 sign features of both clips on a grid of `rate` (hand tracks in their capture frame)."""
+    """Pass-1 features (signs and orientations) of both clips on a grid of `rate`; the hand's
+    tracks are in their capture frame, turned by `rotation`."""
     body, hand = common_markers(body, hand)
     hand = [rotated(t, rotation) for t in hand]
     b, h = resampled(body, n_body, rate), resampled(hand, n_hand, rate)
@@ -67,14 +68,13 @@ def pass1_features(body: list[ArmTrack], hand: list[ArmTrack], n_body: int, n_ha
 
 
 def _dense_path(columns: np.ndarray) -> np.ndarray:
-    """A connected staircase through (i, round(columns[i])) for every row."""
+    """A connected staircase through (i, round(columns[i])) for every row: each row covers the
+    columns from the previous row's to its own."""
     cols = np.maximum.accumulate(np.round(columns).astype(np.int64))
-    cells = []
-    prev = cols[0]
-    for i, c in enumerate(cols):
-        cells.extend((i, j) for j in range(prev, c + 1))
-        prev = c
-    return np.array(cells, dtype=np.int64)
+    starts = np.concatenate([cols[:1], cols[:-1]])
+    counts = cols - starts + 1
+    within = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    return np.stack([np.repeat(np.arange(len(cols)), counts), np.repeat(starts, counts) + within], axis=1)
 
 
 def _palm_offset(body: ArmTrack, hand: ArmTrack, path: np.ndarray) -> Rotation:
