@@ -63,6 +63,12 @@ class HandspliceWorker(Worker):
         self.pubsub_thread = self.pubsub.run_in_thread(
             sleep_time=1, daemon=True, exception_handler=self._pubsub_exception_handler)
 
+    def _install_signal_handlers(self):
+        super()._install_signal_handlers()
+        if _EARLY_STOP:  # the work loop checks this first and stops cleanly
+            self.log.info("Worker %s: stop signal received while starting; stopping", self.name)
+            self._stop_requested = True
+
 
 def _work(burst: bool) -> bool:
     from worker.tasks import on_horse_killed
@@ -73,9 +79,23 @@ def _work(burst: bool) -> bool:
     return w.work(burst=burst, with_scheduler=True, logging_level=settings.log_level.upper())
 
 
+_EARLY_STOP: list[int] = []  # stop signals that came before RQ installed its handlers
+
+
+def _remember_stop(signum, frame):
+    _EARLY_STOP.append(signum)
+
+
+def _stop_before_rq_listens() -> None:
+    """A stop signal that arrives while the worker registers and starts its scheduler (RQ
+    installs its handlers only after both) is kept, and honoured as a warm stop once RQ listens:
+    docker stop and `serve` shutdown can come at any time."""
+    signal.signal(signal.SIGINT, _remember_stop)
+    signal.signal(signal.SIGTERM, _remember_stop)
+
+
 def _child(burst: bool) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _stop_before_rq_listens()
     _work(burst)
 
 
@@ -96,6 +116,7 @@ def run(n: int = 1, burst: bool = False) -> int:
     print(f"handsplice worker: {n} worker(s) on queue '{settings.queue}' at {settings.redis_url}, "
           f"data in {settings.data_dir} (numba ready in {seconds:.1f} s)", flush=True)
     if n <= 1:
+        _stop_before_rq_listens()
         _work(burst)
         return 0
     ctx = mp.get_context("fork")
