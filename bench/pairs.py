@@ -19,12 +19,13 @@ from pathlib import Path
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from handsplice.motion import Joint, Motion
 from handsplice.motion.bvh import read_bvh
 from handsplice.motion.kinematics import euler_from_quat, forward_kinematics, local_rotations
 from handsplice.motion.roles import find_arm
+from handsplice.splice.rotations import slerp_sample
 
 MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap"
 
@@ -75,9 +76,7 @@ def _smooth_noise(rng, n, dt, timescale, dims=1):
 
 def _sample(rot: np.ndarray, fps: float, times: np.ndarray) -> np.ndarray:
     """Slerp every joint's rotation (F, J, 4) at `times` seconds -> (len(times), J, 4)."""
-    frames = np.arange(rot.shape[0]) / fps
-    t = np.clip(times, frames[0], frames[-1])
-    return np.stack([Slerp(frames, Rotation.from_quat(rot[:, j]))(t).as_quat() for j in range(rot.shape[1])], axis=1)
+    return slerp_sample(rot, np.asarray(times) * fps)
 
 
 def _scale_about_mean(q: np.ndarray, gain: float) -> np.ndarray:

@@ -23,7 +23,7 @@ def _png(fig) -> bytes:
     return buffer.getvalue()
 
 
-def _cost_matrix(result, key, warp) -> bytes:
+def _cost_matrix(result, warp) -> bytes:
     body, hand = result.alignment["body"], result.alignment["hand"]
     sides = warp.sides
     duration = max((body["frames"] - 1) / body["fps"], (hand["frames"] - 1) / hand["fps"])
@@ -88,6 +88,6 @@ def render_report(result) -> dict[str, bytes]:
     out = {}
     for key, warp in result.warps.items():
         name = "cost_matrix.png" if key == "both" else f"cost_matrix_{key}.png"
-        out[name] = _cost_matrix(result, key, warp)
+        out[name] = _cost_matrix(result, warp)
     out["warp.png"] = _warp_curve(result)
     return out

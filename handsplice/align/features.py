@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from handsplice.motion import Motion
 from handsplice.motion.roles import ArmRoles
@@ -126,8 +126,6 @@ def arm_track(motion: Motion, arm: ArmRoles, positions: np.ndarray, rotations: n
 
 def resample_track(track: ArmTrack, fps: float, start: float = 0.0, n: int | None = None) -> ArmTrack:
     """Track at `fps` (linear for markers, slerp for the palm), times start + k / fps."""
-    from scipy.spatial.transform import Slerp
-
     t_src = np.arange(track.n_frames) / track.fps
     if n is None:
         n = int(np.floor((t_src[-1] - start) * fps + 1e-9)) + 1
