@@ -8,6 +8,7 @@ WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY handsplice handsplice
 COPY api_schema api_schema
+COPY lifecycle lifecycle
 COPY service service
 COPY worker worker
 RUN python -m venv /opt/venv && /opt/venv/bin/pip install .

@@ -20,10 +20,10 @@ from api_schema.constraints import Constraints
 from api_schema.jobs import ErrorBody, Health, Job, JobLinks, JobList, JobListLinks, JobState, Report, ReportPlot
 from api_schema.options import SpliceOptions
 from handsplice.errors import ConstraintError, HandspliceError, OptionsError
-from service import jobs
+from lifecycle import jobs
 from service.errors import ApiError, pydantic_details, summarize
-from service.records import JobRecord
-from service.storage import iter_blob
+from lifecycle.records import JobRecord
+from lifecycle.storage import iter_blob, local_file
 from service.uploads import receive
 
 ERRORS = {code: {"model": ErrorBody} for code in (400, 401, 404, 409, 410, 413, 415, 422, 503)}
@@ -161,7 +161,7 @@ def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metada
 
     body_key, hand_key = jobs.BODY_KEY.format(id=job_id), jobs.HAND_KEY.format(id=job_id)
     body, hand = upload.files["body"], upload.files["hand"]
-    with c.store.local_path(body_key) as bp, c.store.local_path(hand_key) as hp:
+    with local_file(c.store, body_key) as bp, local_file(c.store, hand_key) as hp:
         labels = {str(bp): (f"body '{body.filename}'", "body"), str(hp): (f"hand '{hand.filename}'", "hand")}
         try:
             check_inputs(bp, hp, constraints, options)
@@ -214,10 +214,10 @@ async def submit(request: Request, response: Response, c: C, idempotency_key: An
             metadata = _metadata(upload, c.settings)
             rec = await run_in_threadpool(_check_and_enqueue, c, job_id, upload, constraints, options, metadata, idem)
         except _Duplicate as d:
-            c.store.delete_job(job_id)
+            c.store.delete(job_id)
             rec, response.status_code = d.rec, 200
         except BaseException:
-            c.store.delete_job(job_id)
+            c.store.delete(job_id)
             raise
     else:
         response.status_code = 200  # the same request again: the job it created

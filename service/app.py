@@ -19,7 +19,7 @@ from api_schema.options import SpliceOptions
 from service import api, errors
 from service.cleanup import run_cleanup
 from service.settings import Settings, get_settings
-from service.storage import make_store
+from lifecycle.storage import make_store
 
 log = logging.getLogger("handsplice.api")
 

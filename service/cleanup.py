@@ -10,9 +10,9 @@ from rq.exceptions import NoSuchJobError
 from rq.job import Job as RQJob
 from rq.job import JobStatus as RQStatus
 
-from service import jobs
-from service.records import Records
-from service.storage import BlobStore
+from lifecycle import jobs
+from lifecycle.records import Records
+from lifecycle.storage import BlobStore, job_ids
 
 log = logging.getLogger("handsplice.cleanup")
 
@@ -26,9 +26,9 @@ def run_cleanup(conn: redis.Redis, records: Records, store: BlobStore, at: float
     for job_id in records.expired_ids(t):
         jobs.purge(conn, records, store, job_id)
         done["expired"] += 1
-    for job_id, mtime in store.job_ids().items():
+    for job_id, mtime in job_ids(store).items():
         if mtime < t - max(records.retention_s, ORPHAN_MIN_AGE_S) and records.get(job_id) is None:
-            store.delete_job(job_id)
+            store.delete(job_id)
             done["orphans"] += 1
     for job_id in records.active_ids():
         rec = records.get(job_id)

@@ -16,7 +16,7 @@ from starlette.requests import ClientDisconnect, Request
 from api_schema.jobs import InputFile
 from service.errors import ApiError
 from service.settings import Settings
-from service.storage import BlobStore
+from lifecycle.storage import BlobStore
 
 FILE_PARTS = ("body", "hand")
 FIELD_PARTS = ("constraints", "options", "metadata")

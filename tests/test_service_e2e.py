@@ -155,8 +155,8 @@ def test_retention_cleanup_deletes_files_and_record(service, mocap_dir):
     import redis
 
     from service.cleanup import run_cleanup
-    from service.jobs import records_for
-    from service.storage import make_store
+    from lifecycle.jobs import records_for
+    from lifecycle.storage import make_store
 
     settings = service.settings()
     conn = redis.Redis.from_url(settings.redis_url)
@@ -165,7 +165,7 @@ def test_retention_cleanup_deletes_files_and_record(service, mocap_dir):
         job, _ = wait_done(c, submit(c, mocap_dir, options=OPTIONS))
         assert job["status"] == "succeeded"
         orphan = service.data_dir / "blobs" / ("f" * 32)
-        orphan.mkdir(parents=True)
+        store.put(f"{orphan.name}/input/body.bvh", b"an upload whose record was never made")
         assert run_cleanup(conn, records, store)["expired"] == 0  # not yet
         assert c.get(job["links"]["result"]).status_code == 200
         later = time.time() + settings.retention_s + 3601

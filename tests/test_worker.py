@@ -13,10 +13,10 @@ import pytest
 
 from api_schema.jobs import InputFile
 from conftest import REPO, service_env
-from service.jobs import BODY_KEY, HAND_KEY, enqueue, records_for
-from service.records import JobRecord
+from lifecycle.jobs import BODY_KEY, HAND_KEY, enqueue, records_for
+from lifecycle.records import JobRecord
 from service.settings import Settings
-from service.storage import make_store
+from lifecycle.storage import make_store
 
 
 def settings_for(redis_url: str, tmp_path: Path, **kw) -> Settings:
@@ -26,9 +26,9 @@ def settings_for(redis_url: str, tmp_path: Path, **kw) -> Settings:
 def put_job(settings: Settings, body: Path | None, hand: Path | None, options: dict | None = None) -> str:
     store, job_id = make_store(settings), uuid.uuid4().hex
     if body:
-        store.put_file(BODY_KEY.format(id=job_id), body)
+        store.put(BODY_KEY.format(id=job_id), body.read_bytes())
     if hand:
-        store.put_file(HAND_KEY.format(id=job_id), hand)
+        store.put(HAND_KEY.format(id=job_id), hand.read_bytes())
     rec = JobRecord(id=job_id, body=InputFile(filename="b.bvh", size=1), hand=InputFile(filename="h.bvh", size=1),
                     result_filename="b_spliced.bvh", options=options)
     conn = redis.Redis.from_url(settings.redis_url)

@@ -17,7 +17,7 @@ import time
 import redis
 from rq import Worker
 
-from service.settings import get_settings
+from lifecycle.settings import get_settings
 
 
 def connect(url: str) -> redis.Redis:

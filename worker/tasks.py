@@ -17,9 +17,9 @@ from rq.exceptions import AbandonedJobError
 from rq.timeouts import JobTimeoutException
 
 from handsplice.errors import HandspliceError
-from service.jobs import ALIGNMENT_KEY, BODY_KEY, HAND_KEY, REPORT_KEY, RESULT_KEY, records_for
-from service.settings import get_settings
-from service.storage import make_store
+from lifecycle.jobs import ALIGNMENT_KEY, BODY_KEY, HAND_KEY, REPORT_KEY, RESULT_KEY, records_for
+from lifecycle.settings import get_settings
+from lifecycle.storage import local_file, make_store
 
 log = logging.getLogger("handsplice.worker")
 
@@ -74,7 +74,7 @@ def run_splice(job_id: str) -> dict:
     progress = _Progress(job)
     progress("read", 0.0)
     ids = {"id": job_id}
-    with store.local_path(BODY_KEY.format(**ids)) as body, store.local_path(HAND_KEY.format(**ids)) as hand:
+    with local_file(store, BODY_KEY.format(**ids)) as body, local_file(store, HAND_KEY.format(**ids)) as hand:
         labels = {body: f"body '{rec.body.filename}'", hand: f"hand '{rec.hand.filename}'"}
         try:
             result = splice_files(body, hand, constraints=rec.constraints, options=rec.options, progress=progress)
@@ -88,18 +88,19 @@ def run_splice(job_id: str) -> dict:
     with tempfile.TemporaryDirectory(prefix="handsplice-") as tmp:
         out = Path(tmp) / "result.bvh"
         write_bvh(result.motion, out)
-        store.put_file(RESULT_KEY.format(**ids), out)
-    store.put_bytes(ALIGNMENT_KEY.format(**ids), json.dumps(result.alignment).encode())
+        with open(out, "rb") as f:
+            store.put(RESULT_KEY.format(**ids), f)
+    store.put(ALIGNMENT_KEY.format(**ids), json.dumps(result.alignment).encode())
     plots = render_report(result)
     for name, png in plots.items():
-        store.put_bytes(REPORT_KEY.format(id=job_id, name=name), png)
+        store.put(REPORT_KEY.format(id=job_id, name=name), png)
     timings = {k: round(float(v), 4) for k, v in dict(result.timings).items()}
     timings["store"] = round(time.perf_counter() - t0, 4)
 
     done = records.transition(job_id, "succeeded", ("running",), timings=timings, report_files=sorted(plots),
                               costs=_costs(result.alignment), error=None)
     if done is None:  # canceled while we worked: leave nothing behind
-        store.delete_job(job_id)
+        store.delete(job_id)
         return {"skipped": True}
     job.meta.update(stage=None, progress=1.0)
     job.save_meta()

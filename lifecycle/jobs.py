@@ -13,9 +13,9 @@ from rq.job import Job as RQJob
 from rq.job import JobStatus as RQStatus
 
 from api_schema.jobs import ACTIVE_STATES
-from service.records import JobRecord, Records
-from service.settings import Settings
-from service.storage import BlobStore
+from lifecycle.records import JobRecord, Records
+from lifecycle.settings import LifecycleSettings as Settings
+from lifecycle.storage import BlobStore
 
 log = logging.getLogger("handsplice.jobs")
 
@@ -74,13 +74,13 @@ def cancel(settings: Settings, conn: redis.Redis, records: Records, store: BlobS
     if rec is None:
         return None
     _stop_rq_job(conn, job_id)
-    store.delete_job(job_id)
+    store.delete(job_id)
     return rec
 
 
 def purge(conn: redis.Redis, records: Records, store: BlobStore, job_id: str) -> None:
     """Forget a job entirely: files, record and RQ's job."""
-    store.delete_job(job_id)
+    store.delete(job_id)
     records.delete(job_id)
     try:
         RQJob.fetch(job_id, connection=conn).delete()
