@@ -1,4 +1,4 @@
-"""`handsplice splice | serve | worker`.
+"""`handsplice splice | serve | worker | submit | batch` (submit and batch: handsplice/cli_remote.py).
 
 Exit status: 0 on success, 2 for bad input (one line on stderr saying where and why), 1 otherwise."""
 
@@ -47,6 +47,10 @@ def _parser() -> argparse.ArgumentParser:
     worker = sub.add_parser("worker", help="run queue workers only (REDIS_URL must point at the service's Redis)")
     worker.add_argument("-n", "--workers", type=int, default=1)
     worker.add_argument("--burst", action="store_true", help="exit when the queue is empty")
+
+    from handsplice import cli_remote
+
+    cli_remote.add_parsers(sub)
     return parser
 
 
@@ -65,6 +69,7 @@ def _read_json(path: Path | None, what: str):
 def _splice(args) -> int:
     from handsplice.motion.bvh import write_bvh
     from handsplice.pipeline import splice_files
+    from handsplice.progress import StageBar
 
     for path in (args.body, args.hand):
         if not path.is_file():
@@ -74,7 +79,8 @@ def _splice(args) -> int:
     if joint_map is not None:
         options["joint_map"] = joint_map
     constraints = _read_json(args.constraints, "constraints")
-    result = splice_files(args.body, args.hand, constraints, options)
+    with StageBar("splice") as bar:  # drawn only on a terminal, and only for takes that take a while
+        result = splice_files(args.body, args.hand, constraints, options, progress=bar)
     write_bvh(result.motion, args.output)
     if args.alignment:
         args.alignment.write_text(json.dumps(result.alignment, indent=1))
@@ -97,6 +103,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "splice":
             return _splice(args)
+        if args.command in ("submit", "batch"):
+            from handsplice import cli_remote
+
+            return cli_remote.run(args)
         if args.command == "serve":
             from service.runner import serve
 
