@@ -63,6 +63,7 @@ class Job(BaseModel):
     metadata: dict[str, Any] = Field(default_factory=dict, description="The caller's `metadata`, returned as given.")
     options: SpliceOptions | None = None
     constraints: Constraints | None = None
+    parent_job: str | None = Field(None, description="The job this one was resubmitted from (`from_job`), reusing its inputs.")
     links: JobLinks
 
 

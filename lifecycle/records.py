@@ -38,6 +38,7 @@ class JobRecord(BaseModel):
     constraints: dict[str, Any] | None = None
     report_files: list[str] = Field(default_factory=list)
     costs: Any = None
+    parent_job: str | None = None  # the job this one was resubmitted from (POST from_job)
 
 
 class Records:

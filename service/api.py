@@ -7,7 +7,7 @@ import hmac
 import json
 import re
 import uuid
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import redis
 from fastapi import APIRouter, Depends, Header, Query, Request, Response
@@ -74,13 +74,17 @@ def present(c: Ctx, rec: JobRecord) -> Job:
                started_at=rec.started_at, finished_at=rec.finished_at, expires_at=c.records.expires_at(rec),
                attempts=rec.attempts, error=rec.error, timings=rec.timings, body=rec.body, hand=rec.hand,
                result_filename=rec.result_filename, metadata=rec.metadata, options=rec.options,
-               constraints=rec.constraints, links=links(rec.id))
+               constraints=rec.constraints, parent_job=rec.parent_job, links=links(rec.id))
+
+
+def safe_filename(name: str, fallback: str) -> str:
+    """ASCII letters, digits and ._- only: safe in a Content-Disposition header."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or fallback
 
 
 def result_filename(body_filename: str) -> str:
     stem = body_filename.rsplit(".", 1)[0] if "." in body_filename else body_filename
-    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", stem).strip("._") or "body"
-    return f"{stem}_spliced.bvh"
+    return f"{safe_filename(stem, 'body')}_spliced.bvh"
 
 
 # ---------------------------------------------------------------- submitting
@@ -156,7 +160,33 @@ def _claim(c: Ctx, idem: str, job_id: str) -> None:
     c.conn.set(idem, job_id, ex=ttl)  # the earlier job is gone: this one takes the key
 
 
-def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metadata, idem: str | None) -> JobRecord:
+def _reuse_inputs(c: Ctx, job_id: str, upload) -> JobRecord | None:
+    """`from_job=ID` instead of the body and hand parts: that job's stored inputs become this job's,
+    copied inside the store (nothing is uploaded again). Returns the parent job, or None."""
+    raw = upload.fields.get("from_job")
+    if raw is None:
+        return None
+    if upload.files:
+        raise ApiError(422, "conflicting_parts", "send either from_job or the body and hand parts, not both",
+                       part="from_job")
+    parent_id = raw.decode("utf-8", "replace").strip()
+    parent = c.records.get(parent_id) if parent_id else None
+    if parent is None:
+        raise ApiError(404, "job_not_found", f"from_job: no job {parent_id!r} (never existed, deleted, or past "
+                       "retention)", part="from_job")
+    try:
+        for key in (jobs.BODY_KEY, jobs.HAND_KEY):
+            with c.store.local_path(key.format(id=parent.id)) as path:
+                c.store.put_file(key.format(id=job_id), path)
+    except FileNotFoundError:
+        raise ApiError(410, "inputs_missing", f"from_job: the inputs of job {parent.id} are gone from storage "
+                       f"(it is {parent.status}); upload body and hand instead", part="from_job")
+    upload.files.update(body=parent.body, hand=parent.hand)
+    return parent
+
+
+def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metadata, idem: str | None,
+                       parent: JobRecord | None = None) -> JobRecord:
     from handsplice.pipeline import check_inputs
 
     body_key, hand_key = jobs.BODY_KEY.format(id=job_id), jobs.HAND_KEY.format(id=job_id)
@@ -170,22 +200,26 @@ def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metada
     if idem:
         _claim(c, idem, job_id)
     rec = JobRecord(id=job_id, body=body, hand=hand, result_filename=result_filename(body.filename),
-                    metadata=metadata, options=options, constraints=constraints)
+                    metadata=metadata, options=options, constraints=constraints,
+                    parent_job=parent.id if parent else None)
     jobs.enqueue(c.settings, c.conn, c.records, rec)
     return rec
 
 
 MULTIPART_DOC = {
     "requestBody": {"required": True, "content": {"multipart/form-data": {
-        "schema": {"type": "object", "required": ["body", "hand"], "properties": {
-            "body": {"type": "string", "format": "binary", "description": "Full-body clip (BVH)."},
-            "hand": {"type": "string", "format": "binary", "description": "Hand clip (BVH): fingers, wrist, forearm."},
+        "schema": {"type": "object", "properties": {
+            "body": {"type": "string", "format": "binary", "description": "Full-body clip (BVH). Required unless from_job."},
+            "hand": {"type": "string", "format": "binary", "description": "Hand clip (BVH): fingers, wrist, forearm. Required unless from_job."},
             "constraints": {"type": "string", "description": "JSON, schema Constraints: frame pairs and regions.",
                             "example": '{"pairs": [{"body_frame": 120, "hand_frame": 250}]}'},
             "options": {"type": "string", "description": "JSON, schema SpliceOptions: side, wrist, joint map, bands, endpoints.",
                         "example": '{"side": "right", "wrist": "blend"}'},
             "metadata": {"type": "string", "description": "JSON object you own (asset id, shot, take), returned with the job.",
                          "example": '{"asset": "chr_hero", "shot": "sh010", "take": 12}'},
+            "from_job": {"type": "string", "description": "Instead of body and hand: the id of an earlier job whose stored "
+                         "inputs to reuse (nothing is uploaded again). Parts left out (constraints, options, metadata) "
+                         "are that job's; the new job's parent_job names it."},
         }},
         "encoding": {"constraints": {"contentType": "application/json"}, "options": {"contentType": "application/json"},
                      "metadata": {"contentType": "application/json"}},
@@ -212,7 +246,13 @@ async def submit(request: Request, response: Response, c: C, idempotency_key: An
             constraints = _model_part(upload, "constraints", Constraints, "constraint_invalid")
             options = _model_part(upload, "options", SpliceOptions, "options_invalid")
             metadata = _metadata(upload, c.settings)
-            rec = await run_in_threadpool(_check_and_enqueue, c, job_id, upload, constraints, options, metadata, idem)
+            parent = await run_in_threadpool(_reuse_inputs, c, job_id, upload)
+            if parent is not None:  # a resubmission: what it leaves out is the parent's
+                constraints = constraints if "constraints" in upload.fields else parent.constraints
+                options = options if "options" in upload.fields else parent.options
+                metadata = metadata if "metadata" in upload.fields else parent.metadata
+            rec = await run_in_threadpool(_check_and_enqueue, c, job_id, upload, constraints, options, metadata, idem,
+                                          parent)
         except _Duplicate as d:
             c.store.delete(job_id)
             rec, response.status_code = d.rec, 200
@@ -276,11 +316,13 @@ def _finished(c: Ctx, job_id: str) -> JobRecord:
     return rec
 
 
-def _download(c: Ctx, key: str, media_type: str, filename: str | None, job_id: str) -> StreamingResponse:
+def _download(c: Ctx, key: str, media_type: str, filename: str | None, job_id: str,
+              missing: tuple[str, str] = ("result_missing", "the result file")) -> StreamingResponse:
     try:
         size = c.store.size(key)
     except FileNotFoundError:
-        raise ApiError(410, "result_missing", f"job {job_id}: the result file is gone from storage")
+        code, what = missing
+        raise ApiError(410, code, f"job {job_id}: {what} is gone from storage")
     headers = {"Content-Length": str(size)}
     if filename:
         headers["Content-Disposition"] = f'attachment; filename="{filename}"'
@@ -295,6 +337,16 @@ FILE = {"description": "The file.", "content": {"application/octet-stream": {}}}
 def get_result(job_id: str, c: C):
     rec = _finished(c, job_id)
     return _download(c, jobs.RESULT_KEY.format(id=job_id), "application/octet-stream", rec.result_filename, job_id)
+
+
+@v1.get("/jobs/{job_id}/inputs/{part}", responses={**ERRORS, 200: FILE}, response_class=StreamingResponse,
+        summary="Download an input as it was uploaded (body or hand clip)")
+def get_input(job_id: str, part: Literal["body", "hand"], c: C):
+    """Any job whose files are still stored (not canceled, not past retention), in any state."""
+    rec = _get(c, job_id)
+    key = (jobs.BODY_KEY if part == "body" else jobs.HAND_KEY).format(id=job_id)
+    name = safe_filename(getattr(rec, part).filename, f"{part}.bvh")
+    return _download(c, key, "application/octet-stream", name, job_id, missing=("inputs_missing", f"the {part} input"))
 
 
 @v1.get("/jobs/{job_id}/alignment", responses={**ERRORS, 200: {"description": "Alignment JSON (as the CLI's --alignment).",

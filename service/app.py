@@ -16,7 +16,7 @@ from fastapi.responses import RedirectResponse
 import handsplice
 from api_schema.constraints import Constraints
 from api_schema.options import SpliceOptions
-from service import api, errors
+from service import api, errors, ui
 from service.cleanup import run_cleanup
 from service.settings import Settings, get_settings
 from lifecycle.storage import make_store
@@ -61,6 +61,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     errors.install(app)
     app.include_router(api.v1)
     app.include_router(api.probes)
+    ui.mount(app)
 
     @app.get("/", include_in_schema=False)
     def root():

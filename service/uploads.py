@@ -19,7 +19,7 @@ from service.settings import Settings
 from lifecycle.storage import BlobStore
 
 FILE_PARTS = ("body", "hand")
-FIELD_PARTS = ("constraints", "options", "metadata")
+FIELD_PARTS = ("constraints", "options", "metadata", "from_job")
 HOW = "send multipart/form-data with parts body and hand, e.g. curl -F body=@body.bvh -F hand=@hand.bvh"
 
 
@@ -63,8 +63,8 @@ class _Parts:
         _, params = parse_options_header(self.headers.get(b"content-disposition", b""))
         name = params.get(b"name", b"").decode("utf-8", "replace")
         if name not in FILE_PARTS + FIELD_PARTS:
-            raise ApiError(422, "unknown_part", f"unknown part {name!r}: expected body, hand and optionally "
-                           "constraints, options, metadata", part=name or None)
+            raise ApiError(422, "unknown_part", f"unknown part {name!r}: expected body and hand (or from_job) "
+                           "and optionally constraints, options, metadata", part=name or None)
         if name in self.upload.files or name in self.upload.fields:
             raise ApiError(422, "duplicate_part", f"part {name!r} was sent twice", part=name)
         self.name = name
@@ -140,6 +140,6 @@ async def receive(request: Request, store: BlobStore, keys: dict[str, str], sett
         _abort(parts, None)
         raise ApiError(400, "malformed_multipart", f"the multipart body ended inside part {parts.name!r}")
     for name in FILE_PARTS:
-        if name not in parts.upload.files:
+        if name not in parts.upload.files and "from_job" not in parts.upload.fields:
             raise ApiError(422, "missing_part", f"part {name!r} is missing; {HOW}", part=name)
     return parts.upload
