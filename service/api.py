@@ -176,8 +176,8 @@ def _reuse_inputs(c: Ctx, job_id: str, upload) -> JobRecord | None:
                        "retention)", part="from_job")
     try:
         for key in (jobs.BODY_KEY, jobs.HAND_KEY):
-            with c.store.local_path(key.format(id=parent.id)) as path:
-                c.store.put_file(key.format(id=job_id), path)
+            with c.store.open(key.format(id=parent.id)) as src:
+                c.store.put(key.format(id=job_id), src)
     except FileNotFoundError:
         raise ApiError(410, "inputs_missing", f"from_job: the inputs of job {parent.id} are gone from storage "
                        f"(it is {parent.status}); upload body and hand instead", part="from_job")
