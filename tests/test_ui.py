@@ -212,6 +212,20 @@ def test_job_page_draws_both_clips_and_follows_the_frame(service, wave_job, watc
     assert abs(page.evaluate(f"{v}.handFrame") - 158.5) <= 1
     assert not page.is_checked("#follow")
 
+    # A region from two corners on the warp, shown in the list, removable.
+    page.check("#follow")
+    set_frame(page, 20)
+    page.click("#region-start")
+    set_frame(page, 60)
+    page.click("#region-end")
+    page.click("#add-region")
+    [region] = page.evaluate(f"{v}.regions")
+    assert region["body"] == [20, 60] and region["added"]
+    assert region["hand"] == [round(alignment["hand_frame_for_body_frame"][20]), round(alignment["hand_frame_for_body_frame"][60])]
+    assert "region (new)" in page.inner_text("#constraints")
+    page.click("#constraints button.remove")
+    assert page.evaluate(f"{v}.regions") == []
+
     zoomed_before = pixels(page.locator("#body-view").screenshot())
     page.click("#view-hand")
     zoomed = pixels(page.locator("#body-view").screenshot())
