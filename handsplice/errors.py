@@ -44,3 +44,15 @@ class ConstraintError(HandspliceError):
 
 class OptionsError(HandspliceError):
     code = "options_invalid"
+
+
+class LimitExceeded(HandspliceError):
+    """The input asks for more work than this deployment allows (handsplice/limits.py). The
+    message names the limit, the value and the environment variable that raises it."""
+
+    code = "limit_exceeded"
+
+    def __init__(self, message: str, *, limit: str, value: float, maximum: float, env: str,
+                 where: str | None = None):
+        super().__init__(message, where=where)
+        self.limit, self.value, self.maximum, self.env = limit, value, maximum, env

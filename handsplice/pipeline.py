@@ -19,6 +19,7 @@ from api_schema.options import SpliceOptions
 from handsplice.align.features import arm_track
 from handsplice.align.two_pass import Alignment, Settings, TimeConstraints, align, honour_constraints
 from handsplice.errors import ConstraintError, JointRoleError, OptionsError
+from handsplice.limits import check_files
 from handsplice.motion import Motion
 from handsplice.motion.bvh import read_bvh, read_bvh_header
 from handsplice.motion.kinematics import forward_kinematics
@@ -300,6 +301,7 @@ def splice_files(body_path, hand_path, constraints=None, options=None,
     report = progress or (lambda stage, fraction: None)
     report("read", 0.0)
     started = time.perf_counter()
+    check_files(body_path, hand_path, options)  # refuse what exceeds the limits before reading the rows
     body, hand = read_bvh(body_path), read_bvh(hand_path)
     read_s = time.perf_counter() - started
     result = splice_motions(body, hand, constraints, options, progress)

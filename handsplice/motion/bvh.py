@@ -20,6 +20,7 @@ from handsplice.motion.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Joi
 _CHANNELS = {c.upper(): c for c in POSITION_CHANNELS + ROTATION_CHANNELS}
 _FRAMES = re.compile(r"^\s*frames\s*:?\s*(\S+)\s*$", re.IGNORECASE)
 _FRAME_TIME = re.compile(r"^\s*frame\s*time\s*:?\s*(\S+)\s*$", re.IGNORECASE)
+_MAX_INDENT = 32  # tabs; deeper joints are not indented further (a 10,000-deep chain stays small)
 _NUM = "%.10g"  # exact for the 6-7 digits files carry; <=5e-7 absolute error below 1e4
 
 
@@ -39,67 +40,146 @@ class BVHHeader:
 
 
 def parse_bvh(text: str, source: str = "<bvh>") -> Motion:
-    end = _header_end(text, eof=True)
-    head_text = text if end is None else text[:end]
-    header, first_line = _parse_header(head_text, source)
-    body = text[end:].encode("utf-8", errors="replace")
-    data = _parse_rows(body, header, first_line, source)
-    return Motion(header.joints, header.frame_time, data, name=Path(source).stem if source != "<bvh>" else "clip")
+    return _read(io.BytesIO(text.encode("utf-8")), source, Path(source).stem if source != "<bvh>" else "clip")
 
 
 def read_bvh(path: str | Path) -> Motion:
     path = Path(path)
     with open(path, "rb") as f:
-        header, first_line, end = _read_header(f, str(path))
-        f.seek(end)
-        body = f.read()
-    data = _parse_rows(body, header, first_line, str(path))
-    return Motion(header.joints, header.frame_time, data, name=path.stem)
+        return _read(f, str(path), path.stem)
 
 
-def read_bvh_header(path: str | Path) -> BVHHeader:
+def _read(f, source: str, name: str) -> Motion:
+    header, first_line, end = _read_header(f, source)
+    f.seek(end)
+    data = _parse_rows(f.read(), header, first_line, source)
+    return Motion(header.joints, header.frame_time, data, name=name)
+
+
+def read_bvh_header(path: str | Path, max_bytes: int | None = None) -> BVHHeader:
     """HIERARCHY and Frames/Frame Time only: reads the start of the file, never the rows."""
     with open(path, "rb") as f:
-        return _read_header(f, str(path))[0]
+        return _read_header(f, str(path), max_bytes)[0]
 
 
-def _read_header(f, source: str) -> tuple[BVHHeader, int, int]:
-    """Read growing chunks until the header end is in view (latin-1 keeps byte offsets)."""
+class HeaderTooLong(BVHError):
+    """No end of the header (MOTION, Frames:, Frame Time:) within the first `max_bytes` bytes,
+    and what came before is a valid start of a hierarchy."""
+
+
+_BOM = b"\xef\xbb\xbf"
+
+
+def _read_header(f, source: str, max_bytes: int | None = None) -> tuple[BVHHeader, int, int]:
+    """-> header, line number of the first data row, byte offset of the rows. Reads growing
+    chunks until the header's end is in view, at most `max_bytes` (None: no cap). A UTF-8 BOM
+    is skipped."""
     buf = b""
+    motion_end, scan_from = None, 0
     while True:
-        chunk = f.read(max(1 << 16, len(buf)))
+        want = max(1 << 16, len(buf))
+        if max_bytes is not None:
+            want = min(want, max_bytes + 1 - len(buf))
+        chunk = f.read(want) if want > 0 else b""
         buf += chunk
-        end = _header_end(buf.decode("latin-1"), eof=not chunk)
-        if end is not None or not chunk:
+        capped = max_bytes is not None and len(buf) > max_bytes
+        if motion_end is None:
+            motion_end, scan_from = _motion_line(buf, scan_from, eof=not chunk)
+        end = _header_end(buf, not chunk, motion_end)
+        if end is not None or not chunk or capped:
             break
     head = buf if end is None else buf[:end]
+    body = head[len(_BOM):] if head.startswith(_BOM) else head
     try:
-        text = head.decode("utf-8")
+        text = body.decode("utf-8")
     except UnicodeDecodeError:
-        text = head.decode("latin-1")
+        text = body.decode("latin-1")
+    if end is None and capped:  # stopped at the cap, not at the end of the file
+        _first_error(text, source)
+        raise HeaderTooLong(f"no end of the header (MOTION, Frames:, Frame Time:) in the first {max_bytes} bytes",
+                            source=source)
     header, first_line = _parse_header(text, source)
     return header, first_line, len(head)
 
 
-def _header_end(text: str, eof: bool) -> int | None:
-    """Offset just past the two non-blank lines after MOTION (Frames, Frame Time), or None."""
-    pos, after_motion = 0, -1
-    while pos < len(text):
-        nl = text.find("\n", pos)
-        if nl < 0:
-            if not eof:
-                return None
-            nl = len(text) - 1
-        line = text[pos:nl + 1].strip()
-        pos = nl + 1
-        if after_motion < 0:
-            if line.upper() == "MOTION":
-                after_motion = 0
-        elif line:
-            after_motion += 1
-            if after_motion == 2:
-                return pos
-    return None
+def _first_error(text: str, source: str, probe_chars: int = 1 << 16) -> None:
+    """Raise the syntax error in the header's first lines, if any (a file that is not BVH at all
+    deserves that message more than 'header too long'); running out of text is no error here."""
+    probe = text[: text.rfind("\n", 0, probe_chars) + 1] or text[:probe_chars]
+    try:
+        _parse_header(probe, source)
+    except BVHError as e:
+        if not e.message.startswith(("unexpected end of file", "missing 'Frames:'", "missing 'Frame Time:'")):
+            raise
+
+
+_TWO_LINES = re.compile(rb"\n(?:[ \t\r\f\v]*\n)*[ \t\r\f\v]*\S[^\n]*\n(?:[ \t\r\f\v]*\n)*[ \t\r\f\v]*\S[^\n]*")
+
+
+def _motion_line(buf: bytes, start: int, eof: bool) -> tuple[int | None, int]:
+    """End of the first line from `start` on that is MOTION alone (any case), or None, and where
+    the next search should start. bytes.find, not a regular expression: 20x faster on a long
+    header, and each call only looks at what the last one had not seen."""
+    upper = buf[start:].upper()
+    at = upper.find(b"MOTION")
+    while at >= 0:
+        line_start = upper.rfind(b"\n", 0, at) + 1
+        line_end = upper.find(b"\n", at)
+        if line_end < 0 and not eof:
+            return None, start + line_start  # the line may go on in the next chunk
+        line = upper[line_start:] if line_end < 0 else upper[line_start:line_end]
+        if line.strip() == b"MOTION":
+            return start + (len(upper) if line_end < 0 else line_end), 0
+        at = upper.find(b"MOTION", at + 6)
+    return None, max(start, len(buf) - 8)
+
+
+def _header_end(buf: bytes, eof: bool, motion_end: int | None) -> int | None:
+    """Offset just past the two non-blank lines after the MOTION line (Frames, Frame Time), or None."""
+    if motion_end is None:
+        return None
+    m = _TWO_LINES.match(buf, motion_end)
+    if m is None:
+        return None
+    end = m.end()
+    if end < len(buf):
+        return end + 1  # past the newline
+    return end if eof else None  # the second line may go on in the next chunk
+
+
+def count_rows(f, chunk_bytes: int = 1 << 20) -> int:
+    """Non-blank lines from `f`'s position to its end (the MOTION rows, as np.loadtxt reads
+    them), in bounded memory and numpy time per chunk, however the lines are shaped."""
+    rows, pending = 0, False  # pending: the unterminated line so far has a non-blank byte
+    while chunk := f.read(chunk_bytes):
+        a = np.frombuffer(chunk, np.uint8)
+        content = np.cumsum(~_WHITESPACE[a], dtype=np.int64)
+        at_newline = content[a == 10]
+        if len(at_newline):
+            per_line = np.diff(at_newline, prepend=0)
+            rows += int(np.count_nonzero(per_line)) + int(pending and per_line[0] == 0)
+            pending = bool(content[-1] > at_newline[-1])
+        else:
+            pending = pending or bool(content[-1] > 0)
+    return rows + int(pending)
+
+
+_WHITESPACE = np.zeros(256, bool)
+_WHITESPACE[[9, 10, 11, 12, 13, 32]] = True
+
+
+def check_frame_count(declared: int, rows: int, source: str, last_line: int | None = None, warn: bool = True) -> int:
+    """The clip's length, one rule for every reader of a clip (the submission check counts rows,
+    the worker parses them): the number of data rows. Fewer rows than `Frames:` declares is a
+    truncated file (an error); more is kept with a BVHWarning (Leap Motion recorders write one
+    row more than they declare)."""
+    if rows < declared:
+        raise BVHError(f"'Frames:' declares {declared} frames but the file has {rows} (file truncated?)",
+                       source=source, line=last_line)
+    if rows > declared and warn:
+        warnings.warn(f"{source}: 'Frames:' declares {declared} frames but the file has {rows}; "
+                      "keeping all rows", BVHWarning, stacklevel=3)
+    return rows
 
 
 class _Tokens:
@@ -156,7 +236,8 @@ def _parse_header(text: str, source: str) -> tuple[BVHHeader, int]:
     """-> header and the 1-based line number of the first data row."""
     t = _Tokens(text, source)
     t.expect("HIERARCHY")
-    joints: list[Joint] = []
+    table = _JointTable()
+    joints = table.joints
     while True:
         tok, line = t.peek()
         if tok is None:
@@ -166,7 +247,7 @@ def _parse_header(text: str, source: str) -> tuple[BVHHeader, int]:
         if tok.upper() != "ROOT":
             raise t.error(f"unknown keyword '{tok}', expected ROOT or MOTION", line)
         t.take("ROOT")
-        _parse_joint(t, line, -1, joints)
+        _parse_joint(t, line, -1, table)
     if not joints:
         raise t.error("no ROOT joint in HIERARCHY", line)
     motion_line = t.take("MOTION")[1]
@@ -198,7 +279,7 @@ def _parse_header(text: str, source: str) -> tuple[BVHHeader, int]:
         raise BVHError(f"Frames: must not be negative, got {frames}", source=source, line=motion_line + 1)
     if not (frame_time > 0 and np.isfinite(frame_time)):
         raise BVHError(f"Frame Time: must be positive, got {frame_time}", source=source, line=no)
-    n_channels = sum(len(j.channels) for j in joints)
+    n_channels = table.n_channels
     if n_channels == 0:
         raise BVHError("the hierarchy declares no channels", source=source, line=motion_line)
     return BVHHeader(joints, frame_time, frames, n_channels), no + 1
@@ -211,36 +292,46 @@ def _header_number(tok: str, kind, what: str, source: str, line: int):
         raise BVHError(f"'{what}:' needs a number, found '{tok}'", source=source, line=line) from None
 
 
-def _parse_joint(t: _Tokens, line: int, parent: int, joints: list[Joint]) -> None:
-    name = " ".join(t.rest_of_line(line))
-    if not name:
-        raise t.error("joint without a name", line)
-    if any(j.name == name for j in joints):
-        raise t.error(f"duplicate joint name '{name}'", line)
-    t.expect("{")
-    index = len(joints)
-    first = sum(len(j.channels) for j in joints)
-    joint = Joint(name, parent, np.zeros(3), [], None, first)
-    joints.append(joint)
-    seen_offset = False
-    while True:
+class _JointTable:
+    """The joints parsed so far, with what the checks need kept up to date, so that a header of
+    thousands of joints parses in linear time."""
+
+    def __init__(self):
+        self.joints: list[Joint] = []
+        self.names: set[str] = set()
+        self.n_channels = 0
+
+
+def _parse_joint(t: _Tokens, line: int, parent: int, table: _JointTable) -> None:
+    """A ROOT and everything below it. An explicit stack instead of recursion: hierarchies can be
+    thousands of joints deep."""
+    stack = [_open_joint(t, line, parent, table)]  # (index, line, seen_offset) of open joints
+    joints = table.joints
+    while stack:
+        index, line, seen_offset = stack[-1]
+        joint = joints[index]
+        name = joint.name
         tok, tline = t.take(f"'}}' closing joint '{name}'")
         key = tok.upper()
         if key == "}":
-            break
-        if key == "OFFSET":
+            if not seen_offset:
+                raise t.error(f"joint '{name}' has no OFFSET", line)
+            stack.pop()
+        elif key == "OFFSET":
             joint.offset = np.array([t.number(f"OFFSET {a}") for a in "xyz"])
-            seen_offset = True
+            stack[-1] = (index, line, True)
         elif key == "CHANNELS":
             if joint.channels:
                 raise t.error(f"second CHANNELS line in joint '{name}'", tline)
             if index != len(joints) - 1:
                 raise t.error(f"CHANNELS of joint '{name}' must come before its child joints", tline)
             joint.channels = _parse_channels(t, name)
-        elif key in ("JOINT", "ROOT"):
-            if key == "ROOT":
-                raise t.error("ROOT inside a joint (use JOINT)", tline)
-            _parse_joint(t, tline, index, joints)
+            joint.first_channel = table.n_channels
+            table.n_channels += len(joint.channels)
+        elif key == "JOINT":
+            stack.append(_open_joint(t, tline, index, table))
+        elif key == "ROOT":
+            raise t.error("ROOT inside a joint (use JOINT)", tline)
         elif key in ("END", "ENDSITE"):
             if key == "END":
                 t.expect("Site")
@@ -252,8 +343,18 @@ def _parse_joint(t: _Tokens, line: int, parent: int, joints: list[Joint]) -> Non
             t.expect("}")
         else:
             raise t.error(f"unknown keyword '{tok}' in joint '{name}'", tline)
-    if not seen_offset:
-        raise t.error(f"joint '{name}' has no OFFSET", line)
+
+
+def _open_joint(t: _Tokens, line: int, parent: int, table: _JointTable) -> tuple[int, int, bool]:
+    name = " ".join(t.rest_of_line(line))
+    if not name:
+        raise t.error("joint without a name", line)
+    if name in table.names:
+        raise t.error(f"duplicate joint name '{name}'", line)
+    t.expect("{")
+    table.names.add(name)
+    table.joints.append(Joint(name, parent, np.zeros(3), [], None, table.n_channels))
+    return len(table.joints) - 1, line, False
 
 
 def _parse_channels(t: _Tokens, name: str) -> list[str]:
@@ -293,13 +394,8 @@ def _parse_rows(body: bytes, header: BVHHeader, first_line: int, source: str) ->
         if data.shape[1] != c or not np.isfinite(data).all():
             _diagnose(body, c, first_line, source)
     n = data.shape[0]
-    if n < header.n_frames:
-        last = first_line + body.rstrip().count(b"\n")
-        raise BVHError(f"'Frames:' declares {header.n_frames} frames but the file has {n} (file truncated?)",
-                       source=source, line=last)
-    if n > header.n_frames:
-        warnings.warn(f"{source}: 'Frames:' declares {header.n_frames} frames but the file has {n}; "
-                      "keeping all rows", BVHWarning, stacklevel=3)
+    last = first_line + body.rstrip().count(b"\n") if n < header.n_frames else None
+    check_frame_count(header.n_frames, n, source, last)
     return data
 
 
@@ -350,26 +446,29 @@ def _bvh_chunks(motion: Motion, rows_per_chunk: int = 2048):
     joints = motion.joints
     if motion.data.ndim != 2 or motion.data.shape[1] != sum(len(j.channels) for j in joints):
         raise ValueError("motion.data columns do not match the joints' channels")
+    children = motion.child_lists()
     lines = ["HIERARCHY"]
     order: list[int] = []
+    # An explicit stack instead of recursion (hierarchies can be thousands of joints deep); ("open",
+    # i) writes a joint's head and schedules its children and its close.
+    stack = [("open", i, 0) for i in reversed(range(len(joints))) if joints[i].parent < 0]
+    while stack:
+        what, i, depth = stack.pop()
+        j, pad = joints[i], "\t" * min(depth, _MAX_INDENT)
+        if what == "open":
+            order.append(i)
+            lines.append(f"{pad}{'ROOT' if j.parent < 0 else 'JOINT'} {j.name}")
+            lines.append(f"{pad}{{")
+            lines.append(f"{pad}\tOFFSET {_vec(j.offset)}")
+            if j.channels or j.parent < 0:
+                lines.append(f"{pad}\tCHANNELS {len(j.channels)} {' '.join(j.channels)}".rstrip())
+            stack.append(("close", i, depth))
+            stack.extend(("open", k, depth + 1) for k in reversed(children[i]))
+        else:
+            if j.end_site is not None:
+                lines.extend([f"{pad}\tEnd Site", f"{pad}\t{{", f"{pad}\t\tOFFSET {_vec(j.end_site)}", f"{pad}\t}}"])
+            lines.append(f"{pad}}}")
 
-    def emit(i: int, depth: int) -> None:
-        j, pad = joints[i], "\t" * depth
-        order.append(i)
-        lines.append(f"{pad}{'ROOT' if j.parent < 0 else 'JOINT'} {j.name}")
-        lines.append(f"{pad}{{")
-        lines.append(f"{pad}\tOFFSET {_vec(j.offset)}")
-        if j.channels or j.parent < 0:
-            lines.append(f"{pad}\tCHANNELS {len(j.channels)} {' '.join(j.channels)}".rstrip())
-        for k in motion.children(i):
-            emit(k, depth + 1)
-        if j.end_site is not None:
-            lines.extend([f"{pad}\tEnd Site", f"{pad}\t{{", f"{pad}\t\tOFFSET {_vec(j.end_site)}", f"{pad}\t}}"])
-        lines.append(f"{pad}}}")
-
-    for i, j in enumerate(joints):
-        if j.parent < 0:
-            emit(i, 0)
     lines += ["MOTION", f"Frames: {motion.n_frames}", f"Frame Time: {motion.frame_time:.10g}", ""]
     yield "\n".join(lines)
 

@@ -71,14 +71,23 @@ class Motion:
     def children(self, index: int) -> list[int]:
         return [i for i, j in enumerate(self.joints) if j.parent == index]
 
+    def child_lists(self) -> list[list[int]]:
+        """Children of every joint in one pass (file order)."""
+        kids: list[list[int]] = [[] for _ in self.joints]
+        for i, j in enumerate(self.joints):
+            if j.parent >= 0:
+                kids[j.parent].append(i)
+        return kids
+
     def descendants(self, index: int) -> list[int]:
         """All joints below `index`, depth first, in file order."""
+        kids = self.child_lists()
         out: list[int] = []
-        stack = self.children(index)[::-1]
+        stack = kids[index][::-1]
         while stack:
             i = stack.pop()
             out.append(i)
-            stack.extend(self.children(i)[::-1])
+            stack.extend(kids[i][::-1])
         return out
 
     def joint_columns(self, index: int) -> list[int]:
