@@ -88,24 +88,32 @@ def _read_header(f, source: str, max_bytes: int | None = None) -> tuple[BVHHeade
         end = _header_end(buf, not chunk, motion_end)
         if end is not None or not chunk or capped:
             break
-    head = buf if end is None else buf[:end]
-    body = head[len(_BOM):] if head.startswith(_BOM) else head
-    try:
-        text = body.decode("utf-8")
-    except UnicodeDecodeError:
-        text = body.decode("latin-1")
     if end is None and capped:  # stopped at the cap, not at the end of the file
-        _first_error(text, source)
+        _first_error(_decoded(buf[:_PROBE_BYTES]), source)
         raise HeaderTooLong(f"no end of the header (MOTION, Frames:, Frame Time:) in the first {max_bytes} bytes",
                             source=source)
+    head = buf if end is None else buf[:end]
+    text = _decoded(head)
     header, first_line = _parse_header(text, source)
     return header, first_line, len(head)
 
 
-def _first_error(text: str, source: str, probe_chars: int = 1 << 16) -> None:
+def _decoded(head: bytes) -> str:
+    """Header text: UTF-8 (a BOM skipped), else latin-1."""
+    head = head[len(_BOM):] if head.startswith(_BOM) else head
+    try:
+        return head.decode("utf-8")
+    except UnicodeDecodeError:
+        return head.decode("latin-1")
+
+
+_PROBE_BYTES = 1 << 13
+
+
+def _first_error(text: str, source: str) -> None:
     """Raise the syntax error in the header's first lines, if any (a file that is not BVH at all
     deserves that message more than 'header too long'); running out of text is no error here."""
-    probe = text[: text.rfind("\n", 0, probe_chars) + 1] or text[:probe_chars]
+    probe = text[: text.rfind("\n") + 1] or text
     try:
         _parse_header(probe, source)
     except BVHError as e:
