@@ -323,6 +323,10 @@ def test_page_asks_for_the_api_key_and_keeps_it_for_the_session(locked_service, 
     page.goto(f"{locked_service}/ui/jobs/{wave_job['id']}")  # same session: no question asked
     page.wait_for_function("() => window.handspliceViewer.ready === true", timeout=60_000)
     assert not page.is_visible("#key-dialog")
+    with page.expect_download() as download:  # downloads carry the key too
+        page.click("#summary a:text-is('result')")
+    assert download.value.suggested_filename == wave_job["result_filename"]
+    assert Path(download.value.path()).read_bytes().startswith(b"HIERARCHY")
 
     page.evaluate("sessionStorage.clear()")
     page.goto(f"{locked_service}/ui/")

@@ -97,3 +97,21 @@ export function el(tag, props = {}, ...children) {
   node.append(...children.filter((c) => c !== null && c !== undefined));
   return node;
 }
+
+// A download link that works when the service needs a key too (a plain link sends no bearer header).
+export function downloadLink(href, text) {
+  const link = el("a", { href }, text);
+  link.addEventListener("click", async (e) => {
+    e.preventDefault();
+    try {
+      const response = await api(href);
+      const named = /filename="([^"]+)"/.exec(response.headers.get("content-disposition") || "");
+      const url = URL.createObjectURL(await response.blob());
+      el("a", { href: url, download: named ? named[1] : href.split("/").pop() }).click();
+      setTimeout(() => URL.revokeObjectURL(url), 10_000);
+    } catch (err) {
+      showError(document.getElementById("error"), err);
+    }
+  });
+  return link;
+}

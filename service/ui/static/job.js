@@ -1,6 +1,6 @@
 // /ui/jobs/{id}: the spliced result and the hand clip playing side by side, the warp curve, and
 // "fix it there": pins and regions added on the spot, resubmitted with from_job.
-import { age, api, apiJson, clearError, el, showError } from "./api.js";
+import { age, api, apiJson, clearError, downloadLink, el, showError } from "./api.js";
 import { ClipView } from "./viewer.js";
 import { WarpPlot } from "./warp.js";
 
@@ -10,7 +10,9 @@ const errorBox = $("error");
 
 // Page state. `hand` is the hand frame shown: the warp's while following, else the one picked.
 const S = {
-  job: null, alignment: null, body: null, handClip: null, plot: null,
+  job: null, alignment: null, plot: null,
+  nBody: 0, nHand: 0, bodyDt: 1 / 30, handDt: 1 / 30, // frames and frame times, from the alignment
+  bodyView: null, handView: null, // the 3D views, when the clips are BVH
   frame: 0, hand: 0, following: true, playing: false, speed: 1, clock: 0, lastTick: 0,
   items: [], // constraints as edited: {kind: "pair"|"region", spec (as submitted), body, hand, tolerance, added}
 };
@@ -20,7 +22,7 @@ window.handspliceViewer = {
   ready: false,
   get frame() { return S.frame; },
   get handFrame() { return S.hand; },
-  get frames() { return S.body ? S.body.frames : 0; },
+  get frames() { return S.nBody; },
   get pins() { return S.items.filter((i) => i.kind === "pair").map((i) => ({ body_frame: i.body, hand_frame: i.hand, tolerance: i.tolerance, added: i.added })); },
   get regions() { return S.items.filter((i) => i.kind === "region").map((i) => ({ ...i.spec, added: i.added })); },
   setFrame: (n) => setFrame(n),
@@ -46,8 +48,8 @@ function summary(job) {
   ];
   if (job.status === "succeeded") {
     parts.push(el("div", { class: "small" }, "downloads: ",
-      el("a", { href: job.links.result }, "result"), " · ", el("a", { href: job.links.alignment }, "alignment"), " · ",
-      el("a", { href: job.links.report }, "report")));
+      downloadLink(job.links.result, "result"), " · ", downloadLink(job.links.alignment, "alignment"), " · ",
+      downloadLink(job.links.report, "report")));
   }
   $("summary").replaceChildren(...parts);
   if (job.error) showError(errorBox, { code: job.error.code, message: job.error.message, name: "job" });
@@ -71,17 +73,17 @@ function clampFrame(n, count) {
 }
 
 function setFrame(n, { keepClock = false } = {}) {
-  if (!S.body) return;
-  S.frame = clampFrame(n, S.body.frames);
-  if (!keepClock) S.clock = S.frame * S.body.frameTime;
+  if (!S.nBody) return;
+  S.frame = clampFrame(n, S.nBody);
+  if (!keepClock) S.clock = S.frame * S.bodyDt;
   if (S.following) S.hand = warpAt(S.frame);
   show();
 }
 
 function setHand(n) {
-  if (!S.handClip) return;
+  if (!S.nHand) return;
   S.following = false;
-  S.hand = clampFrame(n, S.handClip.frames);
+  S.hand = clampFrame(n, S.nHand);
   show();
 }
 
@@ -93,14 +95,15 @@ function follow(on) {
 
 // Everything that depends on the current frames: poses, controls, the plot's cursor.
 function show() {
-  S.body.pose(S.frame);
-  S.handClip.pose(S.hand);
-  S.body.render();
-  S.handClip.render();
+  for (const [view, frame] of [[S.bodyView, S.frame], [S.handView, S.hand]]) {
+    if (!view) continue;
+    view.pose(frame);
+    view.render();
+  }
   const warp = S.alignment.hand_frame_for_body_frame[S.frame];
   const conf = S.alignment.confidence ? S.alignment.confidence[S.frame] : undefined;
   $("timeline").value = S.frame;
-  $("frame-label").textContent = `body ${S.frame} / ${S.body.frames - 1}  ${(S.frame * S.body.frameTime).toFixed(3)} s`;
+  $("frame-label").textContent = `body ${S.frame} / ${S.nBody - 1}  ${(S.frame * S.bodyDt).toFixed(3)} s`;
   $("hand-frame").value = S.following ? S.hand.toFixed(2) : S.hand;
   $("follow").checked = S.following;
   $("hand-label").textContent = [
@@ -120,8 +123,8 @@ function tick(now) {
   const dt = S.lastTick ? (now - S.lastTick) / 1000 : 0;
   S.lastTick = now;
   S.clock += dt * S.speed;
-  let f = Math.floor(S.clock / S.body.frameTime + 1e-6);
-  if (f >= S.body.frames) {
+  let f = Math.floor(S.clock / S.bodyDt + 1e-6);
+  if (f >= S.nBody) {
     S.clock = 0;
     f = 0;
   }
@@ -141,16 +144,17 @@ function play(on) {
 
 // ------------------------------------------------------------------ constraints
 
-function frameOf(spec, side, clip) {
+// A pin's frame; given as a time, the nearest frame (frame times from the alignment, else 30 fps).
+function frameOf(spec, side) {
   const frame = spec[`${side}_frame`];
-  return frame != null ? frame : Math.round(spec[`${side}_time`] / clip.frameTime);
+  return frame != null ? frame : Math.round(spec[`${side}_time`] / (side === "body" ? S.bodyDt : S.handDt));
 }
 
-function itemsFrom(constraints, body, hand) {
+function itemsFrom(constraints) {
   const c = constraints || {};
   return [
-    ...(c.pairs || []).map((spec) => ({ kind: "pair", spec, body: body ? frameOf(spec, "body", body) : spec.body_frame,
-      hand: hand ? frameOf(spec, "hand", hand) : spec.hand_frame, tolerance: spec.tolerance || 0, added: false })),
+    ...(c.pairs || []).map((spec) => ({ kind: "pair", spec, body: frameOf(spec, "body"), hand: frameOf(spec, "hand"),
+      tolerance: spec.tolerance || 0, added: false })),
     ...(c.regions || []).map((spec) => ({ kind: "region", spec, body: spec.body, hand: spec.hand, tolerance: spec.tolerance || 0, added: false })),
   ];
 }
@@ -170,7 +174,7 @@ function renderConstraints() {
     return el("tr", { class: item.added ? "added" : "" },
       el("td", {}, item.kind === "pair" ? "pin" : "region", item.added ? " (new)" : ""),
       el("td", {}, body), el("td", {}, hand), el("td", {}, String(item.tolerance)),
-      el("td", {}, S.body ? jump : null), el("td", {}, remove));
+      el("td", {}, S.nBody ? jump : null), el("td", {}, remove));
   });
   $("constraints").querySelector("tbody").replaceChildren(...rows);
   if (!rows.length) $("constraints").querySelector("tbody").append(el("tr", {}, el("td", { colSpan: 6, class: "small" }, "no constraints: fully automatic")));
@@ -240,7 +244,7 @@ async function resubmit() {
 function plotData() {
   const a = S.alignment;
   return {
-    warp: a.hand_frame_for_body_frame, bodyFrames: a.hand_frame_for_body_frame.length, handFrames: S.handClip.frames,
+    warp: a.hand_frame_for_body_frame, bodyFrames: S.nBody, handFrames: S.nHand,
     confidence: Array.isArray(a.confidence) ? a.confidence : null,
     low: Array.isArray(a.low_confidence) ? a.low_confidence : null,
     constraints: S.items,
@@ -259,18 +263,18 @@ function lowConfidenceList() {
 function zoomOnHand() {
   const side = (S.alignment.sides || [])[0];
   const named = S.job.options?.joint_map?.body?.[side]?.hand;
-  const hand = S.body.findHand(side, named);
-  if (hand) S.body.follow(hand, S.body.spanOf(hand) * 2.2);
-  S.body.render();
+  const hand = S.bodyView?.findHand(side, named);
+  if (hand) S.bodyView.follow(hand, S.bodyView.spanOf(hand) * 2.2);
+  S.bodyView?.render();
 }
 
 function wholeBody() {
-  S.body.frameAll();
-  S.body.render();
+  S.bodyView?.frameAll();
+  S.bodyView?.render();
 }
 
 function wire() {
-  $("timeline").max = S.body.frames - 1;
+  $("timeline").max = S.nBody - 1;
   $("timeline").addEventListener("input", (e) => setFrame(e.target.value));
   $("step-back").addEventListener("click", () => setFrame(S.frame - 1));
   $("step-forward").addEventListener("click", () => setFrame(S.frame + 1));
@@ -279,7 +283,7 @@ function wire() {
   $("hand-back").addEventListener("click", () => setHand(Math.round(S.hand) - 1));
   $("hand-forward").addEventListener("click", () => setHand(Math.round(S.hand) + 1));
   $("hand-frame").addEventListener("change", (e) => setHand(e.target.value));
-  $("hand-frame").max = S.handClip.frames - 1;
+  $("hand-frame").max = S.nHand - 1;
   $("follow").addEventListener("change", (e) => follow(e.target.checked));
   $("view-hand").addEventListener("click", zoomOnHand);
   $("view-body").addEventListener("click", wholeBody);
@@ -293,6 +297,18 @@ function wire() {
   });
 }
 
+// The 3D view of a clip, or null (with the reason shown) when it is not BVH (an FBX or USD take).
+function clipView(canvas, text, color, what) {
+  if (!/^\s*HIERARCHY\b/.test(text.slice(0, 4096))) {
+    showError(errorBox, { code: "viewer_unsupported", message: `the ${what} is not BVH: the 3D view plays BVH only; the warp curve and constraints still work` });
+    canvas.hidden = true;
+    return null;
+  }
+  const view = new ClipView(canvas, { color });
+  view.load(text);
+  return view;
+}
+
 async function loadPlayer() {
   const [result, hand, alignment] = await Promise.all([
     api(S.job.links.result).then((r) => r.text()),
@@ -303,11 +319,13 @@ async function loadPlayer() {
   $("body-name").textContent = S.job.result_filename;
   $("hand-name").textContent = S.job.hand.filename;
   S.alignment = alignment;
-  S.body = new ClipView($("body-view"), { color: 0x7fd1ff });
-  S.handClip = new ClipView($("hand-view"), { color: 0xffc46b });
-  S.body.load(result);
-  S.handClip.load(hand);
-  S.items = itemsFrom(S.job.constraints, S.body, S.handClip);
+  S.nBody = alignment.hand_frame_for_body_frame.length;
+  S.nHand = alignment.hand.frames;
+  S.bodyDt = 1 / alignment.body.fps;
+  S.handDt = 1 / alignment.hand.fps;
+  S.bodyView = clipView($("body-view"), result, 0x7fd1ff, "result");
+  S.handView = clipView($("hand-view"), hand, 0xffc46b, "hand clip");
+  S.items = itemsFrom(S.job.constraints);
   S.plot = new WarpPlot($("warp"), {
     onPick: (body, handFrame) => { setFrame(body); setHand(handFrame); },
     onJump: (body) => { follow(true); setFrame(body); },
@@ -315,10 +333,10 @@ async function loadPlayer() {
   S.plot.setData(plotData());
   lowConfidenceList();
   wire();
-  S.body.resize();
-  S.handClip.resize();
+  S.bodyView?.resize();
+  S.handView?.resize();
   wholeBody();
-  S.handClip.frameAll({ recenter: true });
+  S.handView?.frameAll({ recenter: true });
   setFrame(0);
   renderConstraints();
 }
@@ -338,11 +356,11 @@ async function main() {
     }
     summary(S.job);
     $("fix").hidden = S.job.status === "canceled"; // a canceled job's files are gone
-    S.items = itemsFrom(S.job.constraints, null, null);
+    S.items = itemsFrom(S.job.constraints);
     renderConstraints();
     if (S.job.status !== "succeeded") return;
     await loadPlayer();
-    requestAnimationFrame(() => { window.handspliceViewer.ready = true; });
+    if (S.bodyView && S.handView) requestAnimationFrame(() => { window.handspliceViewer.ready = true; });
   } catch (err) {
     showError(errorBox, err);
   }

@@ -24,8 +24,8 @@ function row(job) {
   const c = job.constraints || {};
   const n = (c.pairs || []).length + (c.regions || []).length;
   const link = el("a", { href: `/ui/jobs/${encodeURIComponent(job.id)}` }, job.id.slice(0, 8));
-  const job_cell = el("td", {}, link);
-  if (job.parent_job) job_cell.append(el("div", { class: "small" }, "from ", el("a", { href: `/ui/jobs/${job.parent_job}` }, job.parent_job.slice(0, 8))));
+  const jobCell = el("td", {}, link);
+  if (job.parent_job) jobCell.append(el("div", { class: "small" }, "from ", el("a", { href: `/ui/jobs/${job.parent_job}` }, job.parent_job.slice(0, 8))));
   return el("tr", { dataset: { id: job.id, status: job.status } },
     el("td", { title: job.created_at }, age(job.created_at)),
     statusCell(job),
@@ -33,7 +33,7 @@ function row(job) {
     el("td", {}, job.hand.filename),
     el("td", { class: "small" }, metadataText(job.metadata)),
     el("td", {}, n ? String(n) : ""),
-    job_cell);
+    jobCell);
 }
 
 async function load() {

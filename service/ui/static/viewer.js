@@ -75,8 +75,8 @@ export class ClipView {
     const geometry = new THREE.SphereGeometry(1, 10, 8);
     const material = new THREE.MeshBasicMaterial({ color: 0xffffff });
     for (const bone of this.bones) {
-      const bone_length = bone.parent && bone.parent.isBone ? bone.position.length() : Infinity;
-      const r = Math.min(this.size * 0.006, 0.3 * bone_length);
+      const boneLength = bone.parent && bone.parent.isBone ? bone.position.length() : Infinity;
+      const r = Math.min(this.size * 0.006, 0.3 * boneLength);
       if (!(r > 0)) continue;
       const dot = new THREE.Mesh(geometry, material);
       dot.scale.setScalar(r);
