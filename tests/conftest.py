@@ -26,6 +26,17 @@ def mocap_dir() -> Path:
     return MOCAP
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels():
+    """Compile the numba kernels into their on-disk cache once, before any worker starts.
+
+    A fresh clone has no cache: a worker would compile during its start-up, and a service fixture
+    that gives up waiting kills it before the cache is written, so every later start compiles
+    again. One uninterrupted compile here makes every worker start a cache load."""
+    subprocess.run([sys.executable, "-c", "from worker.main import warm_up; warm_up()"], cwd=REPO,
+                   check=True, timeout=900)
+
+
 @pytest.fixture(scope="session")
 def redis_url():
     if os.environ.get("REDIS_URL"):
