@@ -1,10 +1,12 @@
-# Redis (persisted) + API + workers on a shared volume.
+# Redis (persisted) + API + workers on a shared volume + a webhook worker.
 #   docker-compose up -d --build --scale worker=4
 # The API listens on http://localhost:8000; workers scale freely (no ports, no fixed names).
 x-handsplice-env: &handsplice-env
   REDIS_URL: redis://redis:6379/0
   HANDSPLICE_DATA_DIR: /data
   HANDSPLICE_RETENTION_S: "604800"
+  HANDSPLICE_WEBHOOK_SECRET: ${HANDSPLICE_WEBHOOK_SECRET:-}  # whsec_<base64>; unset: `notify` is refused
+  HANDSPLICE_WEBHOOK_ALLOW_HOSTS: ${HANDSPLICE_WEBHOOK_ALLOW_HOSTS:-}
 
 services:
   redis:
@@ -56,6 +58,23 @@ services:
       start_period: 30s
       retries: 3
     stop_grace_period: 60s  # a warm shutdown lets the running job finish
+    restart: unless-stopped
+
+  webhooks:  # webhook deliveries, from their own queue: a slow receiver never holds a splice worker
+    build: .
+    image: handsplice:latest
+    command: ["handsplice", "worker", "--webhooks"]
+    environment: *handsplice-env
+    depends_on:
+      redis:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-m", "worker", "--check"]
+      interval: 30s
+      timeout: 10s
+      start_period: 10s
+      retries: 3
+    stop_grace_period: 30s
     restart: unless-stopped
 
 volumes:

@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from api_schema.constraints import Constraints
 from api_schema.options import SpliceOptions
+from api_schema.webhooks import Notify
 
 JobState = Literal["queued", "running", "succeeded", "failed", "canceled"]
 ACTIVE_STATES = ("queued", "running")
@@ -64,6 +65,7 @@ class Job(BaseModel):
     options: SpliceOptions | None = None
     constraints: Constraints | None = None
     parent_job: str | None = Field(None, description="The job this one was resubmitted from (`from_job`), reusing its inputs.")
+    notify: Notify | None = Field(None, description="Webhook to call when the job ends (see /v1/jobs/{id}/deliveries).")
     links: JobLinks
 
 

@@ -47,6 +47,7 @@ def _parser() -> argparse.ArgumentParser:
     worker = sub.add_parser("worker", help="run queue workers only (REDIS_URL must point at the service's Redis)")
     worker.add_argument("-n", "--workers", type=int, default=1)
     worker.add_argument("--burst", action="store_true", help="exit when the queue is empty")
+    worker.add_argument("--webhooks", action="store_true", help="deliver webhooks (their own queue) instead of splicing")
 
     from handsplice import cli_remote
 
@@ -113,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
             return serve(args.host, args.port, args.workers)
         from worker.main import run
 
-        return run(n=args.workers, burst=args.burst)
+        return run(n=args.workers, burst=args.burst, webhooks=args.webhooks)
     except HandspliceError as e:
         print(f"handsplice: {e}".replace("\n", " "), file=sys.stderr)
         return EXIT_BAD_INPUT

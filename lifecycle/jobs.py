@@ -12,7 +12,7 @@ from rq.exceptions import InvalidJobOperation, NoSuchJobError
 from rq.job import Job as RQJob
 from rq.job import JobStatus as RQStatus
 
-from api_schema.jobs import ACTIVE_STATES
+from api_schema.jobs import ACTIVE_STATES, Job, JobLinks
 from lifecycle.records import JobRecord, Records
 from lifecycle.settings import LifecycleSettings as Settings
 from lifecycle.storage import BlobStore
@@ -30,7 +30,29 @@ ON_FAILURE = "worker.tasks.on_failure"
 
 
 def records_for(settings: Settings, conn: redis.Redis) -> Records:
-    return Records(conn, settings.queue, settings.retention_s)
+    def announce(rec: JobRecord) -> None:
+        from lifecycle.webhooks import job_ended
+
+        job_ended(settings, conn, rec)
+
+    return Records(conn, settings.queue, settings.retention_s, on_end=announce)
+
+
+def links(job_id: str) -> JobLinks:
+    base = f"/v1/jobs/{job_id}"
+    return JobLinks(self=base, result=f"{base}/result", alignment=f"{base}/alignment", report=f"{base}/report")
+
+
+def job_view(conn: redis.Redis, records: Records, rec: JobRecord) -> Job:
+    """The job as GET /v1/jobs/{id} shows it (and as a webhook announces it): the record's fields
+    the Job model declares, plus live stage and progress, expiry and links."""
+    stage, progress = None, None
+    if rec.status == "running":
+        stage, progress = live_progress(conn, rec.id)
+    elif rec.status == "succeeded":
+        progress = 1.0
+    return Job.model_validate({**rec.model_dump(), "stage": stage, "progress": progress,
+                               "expires_at": records.expires_at(rec), "links": links(rec.id)})
 
 
 def queue_for(settings: Settings, conn: redis.Redis) -> Queue:
@@ -79,9 +101,12 @@ def cancel(settings: Settings, conn: redis.Redis, records: Records, store: BlobS
 
 
 def purge(conn: redis.Redis, records: Records, store: BlobStore, job_id: str) -> None:
-    """Forget a job entirely: files, record and RQ's job."""
+    """Forget a job entirely: files, record, webhook deliveries and RQ's job."""
+    from lifecycle.webhooks import forget
+
     store.delete(job_id)
     records.delete(job_id)
+    forget(conn, records.ns, job_id)
     try:
         RQJob.fetch(job_id, connection=conn).delete()
     except NoSuchJobError:

@@ -6,6 +6,7 @@ job's meta. Sorted sets index records for listing (newest first, per status) and
 
 from __future__ import annotations
 
+import logging
 import time
 from datetime import datetime, timezone
 from typing import Any, Callable
@@ -14,6 +15,8 @@ import redis
 from pydantic import BaseModel, Field
 
 from api_schema.jobs import ACTIVE_STATES, TERMINAL_STATES, InputFile, JobError, JobState
+
+log = logging.getLogger("handsplice.records")
 
 
 def now() -> datetime:
@@ -39,13 +42,16 @@ class JobRecord(BaseModel):
     report_files: list[str] = Field(default_factory=list)
     costs: Any = None
     parent_job: str | None = None  # the job this one was resubmitted from (POST from_job)
+    notify: dict[str, Any] | None = None  # webhook: {"url", "events"} (lifecycle/webhooks.py)
 
 
 class Records:
-    def __init__(self, conn: redis.Redis, namespace: str, retention_s: int):
+    def __init__(self, conn: redis.Redis, namespace: str, retention_s: int,
+                 on_end: Callable[[JobRecord], None] | None = None):
         self.conn = conn
         self.ns = namespace
         self.retention_s = retention_s
+        self.on_end = on_end  # called once per job, by whoever moved it to a terminal state
 
     def _key(self, job_id: str) -> str:
         return f"{self.ns}:job:{job_id}"
@@ -97,9 +103,17 @@ class Records:
                     if new.status in TERMINAL_STATES and new.finished_at:
                         p.zadd(self._ends, {job_id: new.finished_at.timestamp()})
                     p.execute()
+                    if self.on_end and new.status in TERMINAL_STATES and old.status not in TERMINAL_STATES:
+                        self._ended(new)
                     return new
                 except redis.WatchError:
                     continue
+
+    def _ended(self, rec: JobRecord) -> None:
+        try:
+            self.on_end(rec)
+        except Exception:  # the transition stands; a lost announcement must not undo it
+            log.exception("job %s: the end-of-job hook failed", rec.id)
 
     def transition(self, job_id: str, to: JobState, allowed_from: tuple[str, ...], **fields) -> JobRecord | None:
         """Move to `to` only from one of `allowed_from` (a canceled job stays canceled)."""

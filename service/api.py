@@ -17,7 +17,7 @@ from pydantic import ValidationError
 from rq import Worker
 
 from api_schema.constraints import Constraints
-from api_schema.jobs import ErrorBody, Health, Job, JobLinks, JobList, JobListLinks, JobState, Report, ReportPlot
+from api_schema.jobs import ErrorBody, Health, Job, JobList, JobListLinks, JobState, Report, ReportPlot
 from api_schema.options import SpliceOptions
 from handsplice.errors import ConstraintError, HandspliceError, OptionsError
 from lifecycle import jobs
@@ -25,6 +25,7 @@ from service.errors import ApiError, pydantic_details, summarize
 from lifecycle.records import JobRecord
 from lifecycle.storage import iter_blob, local_file
 from service.uploads import receive
+from service.webhooks_api import notify_part
 
 ERRORS = {code: {"model": ErrorBody} for code in (400, 401, 404, 409, 410, 413, 415, 422, 503)}
 
@@ -59,22 +60,8 @@ probes = APIRouter()
 
 # ---------------------------------------------------------------- presenting
 
-def links(job_id: str) -> JobLinks:
-    base = f"/v1/jobs/{job_id}"
-    return JobLinks(self=base, result=f"{base}/result", alignment=f"{base}/alignment", report=f"{base}/report")
-
-
 def present(c: Ctx, rec: JobRecord) -> Job:
-    stage, progress = None, None
-    if rec.status == "running":
-        stage, progress = jobs.live_progress(c.conn, rec.id)
-    elif rec.status == "succeeded":
-        progress = 1.0
-    return Job(id=rec.id, status=rec.status, stage=stage, progress=progress, created_at=rec.created_at,
-               started_at=rec.started_at, finished_at=rec.finished_at, expires_at=c.records.expires_at(rec),
-               attempts=rec.attempts, error=rec.error, timings=rec.timings, body=rec.body, hand=rec.hand,
-               result_filename=rec.result_filename, metadata=rec.metadata, options=rec.options,
-               constraints=rec.constraints, parent_job=rec.parent_job, links=links(rec.id))
+    return jobs.job_view(c.conn, c.records, rec)
 
 
 def safe_filename(name: str, fallback: str) -> str:
@@ -186,7 +173,7 @@ def _reuse_inputs(c: Ctx, job_id: str, upload) -> JobRecord | None:
 
 
 def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metadata, idem: str | None,
-                       parent: JobRecord | None = None) -> JobRecord:
+                       parent: JobRecord | None = None, notify: dict | None = None) -> JobRecord:
     from handsplice.pipeline import check_inputs
 
     body_key, hand_key = jobs.BODY_KEY.format(id=job_id), jobs.HAND_KEY.format(id=job_id)
@@ -201,7 +188,7 @@ def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metada
         _claim(c, idem, job_id)
     rec = JobRecord(id=job_id, body=body, hand=hand, result_filename=result_filename(body.filename),
                     metadata=metadata, options=options, constraints=constraints,
-                    parent_job=parent.id if parent else None)
+                    parent_job=parent.id if parent else None, notify=notify)
     jobs.enqueue(c.settings, c.conn, c.records, rec)
     return rec
 
@@ -220,9 +207,12 @@ MULTIPART_DOC = {
             "from_job": {"type": "string", "description": "Instead of body and hand: the id of an earlier job whose stored "
                          "inputs to reuse (nothing is uploaded again). Parts left out (constraints, options, metadata) "
                          "are that job's; the new job's parent_job names it."},
+            "notify": {"type": "string", "description": "JSON, schema Notify: a webhook called when the job ends.",
+                       "example": '{"url": "https://ci.example.com/hooks/handsplice", "events": ["succeeded", "failed"]}'},
         }},
         "encoding": {"constraints": {"contentType": "application/json"}, "options": {"contentType": "application/json"},
-                     "metadata": {"contentType": "application/json"}},
+                     "metadata": {"contentType": "application/json"},
+                     "notify": {"contentType": "application/json"}},
     }}},
 }
 
@@ -251,8 +241,9 @@ async def submit(request: Request, response: Response, c: C, idempotency_key: An
                 constraints = constraints if "constraints" in upload.fields else parent.constraints
                 options = options if "options" in upload.fields else parent.options
                 metadata = metadata if "metadata" in upload.fields else parent.metadata
+            notify = await run_in_threadpool(notify_part, _json_part(upload, "notify", "notify_invalid"))
             rec = await run_in_threadpool(_check_and_enqueue, c, job_id, upload, constraints, options, metadata, idem,
-                                          parent)
+                                          parent, notify)
         except _Duplicate as d:
             c.store.delete(job_id)
             rec, response.status_code = d.rec, 200

@@ -8,15 +8,17 @@ import logging
 from contextlib import asynccontextmanager
 
 import redis
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 from fastapi.concurrency import run_in_threadpool
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import RedirectResponse
 
 import handsplice
 from api_schema.constraints import Constraints
+from api_schema.jobs import ErrorBody
 from api_schema.options import SpliceOptions
-from service import api, errors, ui
+from api_schema.webhooks import Notify
+from service import api, errors, ui, webhooks_api
 from service.cleanup import run_cleanup
 from service.settings import Settings, get_settings
 from lifecycle.storage import make_store
@@ -60,6 +62,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="handsplice", version=handsplice.__version__, description=DESCRIPTION, lifespan=lifespan)
     errors.install(app)
     app.include_router(api.v1)
+    app.include_router(webhooks_api.router, prefix="/v1", dependencies=[Depends(api.authorize)],
+                       responses={401: {"model": ErrorBody}})
     app.include_router(api.probes)
     ui.mount(app)
 
@@ -71,7 +75,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if app.openapi_schema is None:
             schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
             components = schema.setdefault("components", {}).setdefault("schemas", {})
-            for model in (Constraints, SpliceOptions):  # the JSON parts of the multipart upload
+            for model in (Constraints, SpliceOptions, Notify):  # the JSON parts of the multipart upload
                 js = model.model_json_schema(ref_template="#/components/schemas/{model}")
                 components.update(js.pop("$defs", {}))
                 components[model.__name__] = js

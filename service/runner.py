@@ -110,7 +110,7 @@ def serve(host: str = "127.0.0.1", port: int = 8000, workers: int = 2) -> int:
     signal.signal(signal.SIGTERM, note)
     signal.signal(signal.SIGINT, note)
 
-    embedded, worker_proc = None, None
+    embedded, worker_proc, webhook_proc = None, None, None
     try:
         if settings.redis_url:
             url, where = settings.redis_url, settings.redis_url
@@ -122,17 +122,23 @@ def serve(host: str = "127.0.0.1", port: int = 8000, workers: int = 2) -> int:
             env = {**os.environ, "REDIS_URL": url, "HANDSPLICE_DATA_DIR": str(settings.data_dir)}
             worker_proc = subprocess.Popen([sys.executable, "-m", "worker", "-n", str(workers)], env=env,
                                            start_new_session=True, preexec_fn=_die_with_parent)
+            # Webhooks from a process of their own: a slow receiver never holds a splice worker.
+            webhook_proc = subprocess.Popen([sys.executable, "-m", "worker", "--webhooks"], env=env,
+                                            start_new_session=True, preexec_fn=_die_with_parent)
         server = _Server(uvicorn.Config(create_app(settings), host=host, port=port, log_level=settings.log_level,
                                         timeout_graceful_shutdown=5))
         server.banner = (f"handsplice listening on http://{host}:{port} (docs: http://{host}:{port}/docs)\n"
                          f"  redis: {where}\n  workers: {workers}"
-                         f"{f' (pid {worker_proc.pid})' if worker_proc else ''}\n  data: {settings.data_dir}\n"
+                         f"{f' (pid {worker_proc.pid})' if worker_proc else ''}"
+                         f"{f', webhooks (pid {webhook_proc.pid})' if webhook_proc else ''}\n  data: {settings.data_dir}\n"
                          f"  stop with Ctrl-C")
         server.run()
         ok = server.started
     finally:
         if worker_proc is not None:
             _stop_workers(worker_proc, settings.shutdown_grace_s)
+        if webhook_proc is not None:
+            _stop_workers(webhook_proc, settings.shutdown_grace_s)
         if embedded is not None:
             embedded.stop()
     print("handsplice stopped", flush=True)

@@ -19,7 +19,7 @@ from service.settings import Settings
 from lifecycle.storage import BlobStore
 
 FILE_PARTS = ("body", "hand")
-FIELD_PARTS = ("constraints", "options", "metadata", "from_job")
+FIELD_PARTS = ("constraints", "options", "metadata", "from_job", "notify")
 HOW = "send multipart/form-data with parts body and hand, e.g. curl -F body=@body.bvh -F hand=@hand.bvh"
 
 
@@ -64,7 +64,7 @@ class _Parts:
         name = params.get(b"name", b"").decode("utf-8", "replace")
         if name not in FILE_PARTS + FIELD_PARTS:
             raise ApiError(422, "unknown_part", f"unknown part {name!r}: expected body and hand (or from_job) "
-                           "and optionally constraints, options, metadata", part=name or None)
+                           "and optionally constraints, options, metadata, notify", part=name or None)
         if name in self.upload.files or name in self.upload.fields:
             raise ApiError(422, "duplicate_part", f"part {name!r} was sent twice", part=name)
         self.name = name

@@ -70,12 +70,14 @@ class HandspliceWorker(Worker):
             self._stop_requested = True
 
 
-def _work(burst: bool) -> bool:
+def _work(burst: bool, webhooks: bool = False) -> bool:
+    from lifecycle.webhooks import queue_name
     from worker.tasks import on_horse_killed
 
     settings = get_settings()
     conn = connect(settings.redis_url)
-    w = HandspliceWorker([settings.queue], connection=conn, work_horse_killed_handler=on_horse_killed)
+    queue = queue_name(settings) if webhooks else settings.queue
+    w = HandspliceWorker([queue], connection=conn, work_horse_killed_handler=None if webhooks else on_horse_killed)
     return w.work(burst=burst, with_scheduler=True, logging_level=settings.log_level.upper())
 
 
@@ -94,13 +96,14 @@ def _stop_before_rq_listens() -> None:
     signal.signal(signal.SIGTERM, _remember_stop)
 
 
-def _child(burst: bool) -> None:
+def _child(burst: bool, webhooks: bool = False) -> None:
     _stop_before_rq_listens()
-    _work(burst)
+    _work(burst, webhooks)
 
 
-def run(n: int = 1, burst: bool = False) -> int:
-    """Run n workers on REDIS_URL until stopped (or, with burst, until the queue is empty)."""
+def run(n: int = 1, burst: bool = False, webhooks: bool = False) -> int:
+    """Run n workers on REDIS_URL until stopped (or, with burst, until the queue is empty). With
+    `webhooks`, they deliver webhooks (their own queue) instead of splicing: no numba to warm."""
     settings = get_settings()
     logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if not settings.redis_url:
@@ -112,15 +115,21 @@ def run(n: int = 1, burst: bool = False) -> int:
     except redis.RedisError as e:
         print(f"handsplice worker: cannot reach Redis at {settings.redis_url}: {e}", file=sys.stderr)
         return 1
-    seconds = warm_up()
-    print(f"handsplice worker: {n} worker(s) on queue '{settings.queue}' at {settings.redis_url}, "
-          f"data in {settings.data_dir} (numba ready in {seconds:.1f} s)", flush=True)
+    if webhooks:
+        from lifecycle.webhooks import queue_name
+
+        print(f"handsplice worker: {n} webhook worker(s) on queue '{queue_name(settings)}' at {settings.redis_url}",
+              flush=True)
+    else:
+        seconds = warm_up()
+        print(f"handsplice worker: {n} worker(s) on queue '{settings.queue}' at {settings.redis_url}, "
+              f"data in {settings.data_dir} (numba ready in {seconds:.1f} s)", flush=True)
     if n <= 1:
         _stop_before_rq_listens()
-        _work(burst)
+        _work(burst, webhooks)
         return 0
     ctx = mp.get_context("fork")
-    procs = [ctx.Process(target=_child, args=(burst,), name=f"handsplice-worker-{i}") for i in range(n)]
+    procs = [ctx.Process(target=_child, args=(burst, webhooks), name=f"handsplice-worker-{i}") for i in range(n)]
     for p in procs:
         p.start()
 
