@@ -279,7 +279,7 @@ def test_openapi_documents_the_multipart_parts_and_errors(service):
         spec = c.get("/openapi.json").json()
     post = spec["paths"]["/v1/jobs"]["post"]
     props = post["requestBody"]["content"]["multipart/form-data"]["schema"]["properties"]
-    assert set(props) == {"body", "hand", "constraints", "options", "metadata", "from_job"}
+    assert set(props) == {"body", "hand", "constraints", "options", "metadata", "from_job", "notify"}
     assert {"202", "413", "415", "422"} <= set(post["responses"])
     assert "Constraints" in spec["components"]["schemas"] and "SpliceOptions" in spec["components"]["schemas"]
 
