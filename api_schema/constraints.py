@@ -13,7 +13,7 @@ class FramePair(BaseModel):
 
     Either frame may be given as a time in seconds instead (`body_time`, `hand_time`)."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={
         "examples": [{"body_frame": 120, "hand_frame": 250}, {"body_time": 6.5, "hand_time": 13.1, "tolerance": 3}]
     })
 
@@ -36,7 +36,7 @@ class Region(BaseModel):
     """Body frames body[0]..body[1] perform what hand frames hand[0]..hand[1] perform: the path
     enters the rectangle at its first corner, leaves it at its last, and stays inside between."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={
         "examples": [{"body": [600, 700], "hand": [1150, 1400]}]
     })
 
@@ -54,7 +54,7 @@ class Region(BaseModel):
 
 
 class Constraints(BaseModel):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={
         "examples": [{
             "pairs": [{"body_frame": 120, "hand_frame": 250}, {"body_frame": 400, "hand_frame": 790, "tolerance": 3}],
             "regions": [{"body": [600, 700], "hand": [1150, 1400]}],

@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 class JointMap(BaseModel):
     """Explicit joint names for one side of one clip; overrides the name-based guess."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     forearm: str | None = None
     hand: str | None = None
@@ -18,7 +18,7 @@ class JointMap(BaseModel):
 
 
 class ClipJointMap(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     left: JointMap | None = None
     right: JointMap | None = None
@@ -26,7 +26,7 @@ class ClipJointMap(BaseModel):
 
 
 class JointMaps(BaseModel):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={
         "examples": [{"body": {"left": {"forearm": "LeftForeArm", "hand": "LeftHand"}},
                       "hand": {"left": {"hand": "WRIST"}}}]
     })
@@ -36,7 +36,7 @@ class JointMaps(BaseModel):
 
 
 class SpliceOptions(BaseModel):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={
         "examples": [{"side": "both", "wrist": "body", "endpoints": "fixed"}]
     })
 

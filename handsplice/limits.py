@@ -136,6 +136,7 @@ def _format_of(path) -> str:
 
 def _summarize_bvh(path: Path, limits: Limits) -> ClipSummary:
     from handsplice.motion.bvh import HeaderTooLong, _read_header, check_frame_count, count_rows
+    from handsplice.motion.skeleton import joint_depths
 
     with open(path, "rb") as f:
         try:
@@ -148,19 +149,11 @@ def _summarize_bvh(path: Path, limits: Limits) -> ClipSummary:
         file_bytes = f.tell()
     frames = check_frame_count(header.n_frames, rows, str(path), warn=False)
     return ClipSummary(frames=frames, frame_time=header.frame_time, joints=len(header.joints),
-                       depth=joint_depth([j.parent for j in header.joints]), header_bytes=header_bytes,
+                       depth=max(joint_depths([j.parent for j in header.joints]), default=-1) + 1, header_bytes=header_bytes,
                        format="bvh", channels=header.n_channels, file_bytes=file_bytes)
 
 
 _SUMMARIZERS = {"bvh": _summarize_bvh}
-
-
-def joint_depth(parents: list[int]) -> int:
-    """Longest root-to-leaf chain, in joints, for parents listed before their children."""
-    depth = [0] * len(parents)
-    for i, p in enumerate(parents):
-        depth[i] = depth[p] + 1 if p >= 0 else 1
-    return max(depth, default=0)
 
 
 # ---------------------------------------------------------------- the estimate

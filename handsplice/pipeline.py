@@ -301,7 +301,8 @@ def splice_files(body_path, hand_path, constraints=None, options=None,
     report = progress or (lambda stage, fraction: None)
     report("read", 0.0)
     started = time.perf_counter()
-    check_files(body_path, hand_path, options)  # refuse what exceeds the limits before reading the rows
+    parse_options(options), parse_constraints(constraints)  # bad JSON is refused before any file is read
+    check_files(body_path, hand_path, options)  # and what exceeds the limits before the rows are
     body, hand = read_bvh(body_path), read_bvh(hand_path)
     read_s = time.perf_counter() - started
     result = splice_motions(body, hand, constraints, options, progress)

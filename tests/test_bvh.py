@@ -1,3 +1,4 @@
+import time
 import warnings
 
 import numpy as np
@@ -270,3 +271,100 @@ def test_real_file_facts(mocap_dir):
     assert all(len(j.channels) == 6 for j in bandai.joints)
     manip = read_bvh(mocap_dir / "hand_manipnet_mug1_leftHand.bvh")
     assert manip.joints[0].name == "WRIST" and manip.fps == pytest.approx(120, rel=1e-6)
+
+
+# ---------------------------------------------------------------- odd but legal input
+
+
+def test_utf8_bom_is_accepted(tmp_path):
+    path = tmp_path / "bom.bvh"
+    path.write_bytes(b"\xef\xbb\xbf" + SMALL.replace("\n", "\r\n").encode())
+    m = read_bvh(path)
+    assert [j.name for j in m.joints] == ["Hips", "Arm", "Leg"] and m.data[0].tolist() == SMALL_ROW0
+    assert read_bvh_header(path).n_frames == 2
+    assert parse_bvh("\ufeff" + SMALL).data.shape == (2, 11)
+
+
+def chain(n: int, frames: int = 2, fanout: bool = False) -> Motion:
+    """A root and n - 1 joints, each the child of the one before (or, fanout, all of the root)."""
+    joints = [Joint("root", -1, np.zeros(3), ["Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation",
+                                               "Yrotation"], None, 0)]
+    for k in range(1, n):
+        joints.append(Joint(f"j{k}", 0 if fanout else k - 1, np.array([0.0, 1.0, 0.0]),
+                            ["Zrotation", "Xrotation", "Yrotation"], np.array([0.0, 0.5, 0.0]) if k == n - 1 else None,
+                            6 + 3 * (k - 1)))
+    data = np.arange(frames * (3 * n + 3), dtype=float).reshape(frames, -1) % 90
+    return Motion(joints, 0.03125, data)
+
+
+def test_a_hierarchy_10000_joints_deep_reads_and_writes(tmp_path):
+    """No recursion in the reader or the writer; the file stays small (indentation is capped)."""
+    m = chain(10_000)
+    started = time.perf_counter()
+    write_bvh(m, tmp_path / "deep.bvh")
+    back = read_bvh(tmp_path / "deep.bvh")
+    assert time.perf_counter() - started < 5  # was a RecursionError
+    assert [j.parent for j in back.joints] == list(range(-1, 9_999))
+    assert_same(m, back)
+    assert (tmp_path / "deep.bvh").stat().st_size < 5_000_000  # 250 MB with a tab per level
+
+
+def test_a_header_of_8000_joints_reads_in_linear_time(tmp_path):
+    """Duplicate names and channel offsets are checked with a set and a running count (this took
+    ~10 s when they were scans of the joints so far)."""
+    path = tmp_path / "wide.bvh"
+    write_bvh(chain(8_000, fanout=True), path)
+    started = time.perf_counter()
+    header = read_bvh_header(path)
+    assert time.perf_counter() - started < 3
+    assert len(header.joints) == 8_000 and header.n_channels == 6 + 3 * 7_999
+    assert header.joints[-1].first_channel == 6 + 3 * 7_998
+    text = path.read_text().replace("JOINT j7999", "JOINT j12", 1)
+    with pytest.raises(BVHError, match="duplicate joint name 'j12'"):
+        parse_bvh(text)
+
+
+@st.composite
+def header_shapes(draw):
+    """Random trees: chains, bushes and everything between, with random channel sets."""
+    n = draw(st.integers(1, 60))
+    chain_bias = draw(st.floats(0, 1))
+    joints, first = [], 0
+    for i in range(n):
+        if i == 0:
+            parent = -1
+        elif draw(st.floats(0, 1)) < chain_bias:
+            parent = i - 1
+        else:
+            parent = draw(st.integers(0, i - 1))
+        chans = draw(CHANNEL_SETS) if i else draw(CHANNEL_SETS.filter(len))
+        joints.append(Joint(f"j{i}", parent, np.array([0.0, 1.0, 0.0]), chans, None, first))
+        first += len(chans)
+    frames = draw(st.integers(0, 3))
+    extra = draw(st.integers(0, 2))
+    return Motion(joints, 1 / 60, np.full((frames + extra, first), 1.5)), frames
+
+
+@settings(max_examples=80, deadline=None)
+@given(header_shapes(), st.booleans(), st.booleans())
+def test_random_header_shapes_read_back_and_summarize_alike(tmp_path_factory, shape, bom, crlf):
+    """Any tree of joints with any channel sets: the file written reads back the same, and the
+    submission check's summary (frames, joints, depth) agrees with the reader."""
+    from handsplice.limits import summarize
+    from handsplice.motion.skeleton import joint_depths
+
+    m, declared = shape
+    text = format_bvh(m).replace(f"Frames: {m.n_frames}", f"Frames: {declared}")
+    if crlf:
+        text = text.replace("\n", "\r\n")
+    path = tmp_path_factory.mktemp("shape") / "clip.bvh"
+    path.write_bytes((b"\xef\xbb\xbf" if bom else b"") + text.encode())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BVHWarning)
+        back = read_bvh(path)
+    summary = summarize(path)
+    assert summary.frames == back.n_frames == m.n_frames  # rows, also when `Frames:` says fewer
+    assert summary.joints == len(back.joints) == len(m.joints)
+    assert summary.depth == max(joint_depths([j.parent for j in m.joints])) + 1
+    assert summary.channels == back.n_channels == m.n_channels
+    assert sorted(j.name for j in back.joints) == sorted(j.name for j in m.joints)

@@ -93,3 +93,52 @@ def test_hand_only_rig_needs_a_side(mocap_dir, tmp_path):
     assert done.returncode == 0, done.stderr
     out = read_bvh(tmp_path / "o.bvh")
     assert len(out.joints) > len(read_bvh(body).joints)  # fingers grafted under Hand_R
+
+
+# ---------------------------------------------------------------- odd but legal input, through the CLI
+
+
+def test_a_body_that_never_moves_splices(mocap_dir, tmp_path):
+    """All body frames identical (an IndexError once), saved with a UTF-8 BOM and CRLF lines:
+    it splices, every hand frame used in order."""
+    body = read_bvh(mocap_dir / "body_cmu_19_09_conversation_explain_gestures_walk.bvh")
+    body.data[:] = body.data[1]
+    write_bvh(body, tmp_path / "still.bvh")
+    (tmp_path / "still.bvh").write_bytes(b"\xef\xbb\xbf" + (tmp_path / "still.bvh").read_bytes().replace(b"\n", b"\r\n"))
+    hand = mocap_dir / "hand_leap_jaanga_thumbelina.bvh"
+    done = run("splice", tmp_path / "still.bvh", hand, "-o", tmp_path / "o.bvh", "--side", "right",
+               "--alignment", tmp_path / "a.json")
+    assert done.returncode == 0, done.stderr
+    frames = np.array(json.loads((tmp_path / "a.json").read_text())["hand_frame_for_body_frame"], dtype=float)
+    assert np.isfinite(frames).all() and np.all(np.diff(frames) >= -1e-9)
+    assert frames[0] == pytest.approx(0, abs=0.5) and frames[-1] == pytest.approx(344, abs=0.5)
+    assert np.isfinite(read_bvh(tmp_path / "o.bvh").data).all()
+
+
+def _one_line(done) -> str:
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1, done.stderr
+    return lines[0]
+
+
+def test_non_finite_tolerance_is_a_one_line_error(mocap_dir, tmp_path):
+    """JSON and pydantic accept Infinity; the constraints refuse it (an OverflowError once)."""
+    (tmp_path / "c.json").write_text('{"regions": [{"body": [10, 20], "hand": [10, 30], "tolerance": Infinity}]}')
+    done = run("splice", mocap_dir / "body_cmu_19_09_conversation_explain_gestures_walk.bvh",
+               mocap_dir / "hand_leap_jaanga_thumbelina.bvh", "-o", tmp_path / "o.bvh", "--side", "right",
+               "--constraints", tmp_path / "c.json")
+    line = _one_line(done)
+    assert "regions.0.tolerance" in line and "finite" in line
+
+
+def test_a_hierarchy_deeper_than_the_limit_is_a_one_line_error(tmp_path):
+    """A 10,000-joint chain: read without recursion, refused by HANDSPLICE_MAX_DEPTH at once."""
+    head = ["HIERARCHY", "ROOT j0", "{", "OFFSET 0 0 0", "CHANNELS 3 Xposition Yposition Zposition"]
+    for k in range(1, 10_000):
+        head += [f"JOINT j{k}", "{", "OFFSET 0 1 0", "CHANNELS 1 Zrotation"]
+    head += ["}"] * 10_000
+    rows = " ".join(["0"] * 10_002)
+    (tmp_path / "deep.bvh").write_text("\n".join(head) + f"\nMOTION\nFrames: 2\nFrame Time: 0.01\n{rows}\n{rows}\n")
+    done = run("splice", tmp_path / "deep.bvh", tmp_path / "deep.bvh", "-o", tmp_path / "o.bvh")
+    line = _one_line(done)
+    assert "hierarchy depth is 10,000" in line and "HANDSPLICE_MAX_DEPTH" in line

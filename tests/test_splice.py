@@ -469,3 +469,71 @@ def test_bad_arguments_raise_typed_errors(clip):
     frames[3] = np.nan
     with pytest.raises(HandspliceError, match="NaN"):
         splice_hand(body, hand, arm, harm, frames)
+
+
+# ---------------------------------------------------------------- joints with one or two rotation channels
+
+
+@settings(max_examples=100, deadline=None)
+@given(order=st.sampled_from(["X", "Y", "Z", "ZX", "XY", "YZ", "XZ"]),
+       first=st.floats(-179, 179), second=st.floats(-89, 89), frames=st.integers(1, 5))
+def test_fewer_axes_hold_exactly_what_their_channels_can(order, first, second, frames):
+    """A rotation made of the joint's own axes comes back exactly, also across frames that wrap."""
+    from handsplice.splice.rotations import euler_channels
+
+    angles = np.array([first, second][: len(order)])
+    track = angles + np.arange(frames)[:, None] * np.array([100.0, 0.0][: len(order)])  # crosses ±180
+    q = Rotation.from_euler(order, track, degrees=True).as_quat().reshape(frames, 4)
+    out = euler_channels(q, order, start=track[0])
+    assert out.shape == (frames, len(order))
+    np.testing.assert_allclose(out, track, atol=1e-6)
+
+
+def _fewer_channels(m: Motion, keep: dict[str, list[str]]) -> Motion:
+    """m with only the channels `keep` names for those joints (columns dropped, offsets renumbered)."""
+    m = m.copy()
+    cols, first = [], 0
+    for j in m.joints:
+        kept = [c for c in j.channels if c in keep.get(j.name, j.channels)]
+        cols += [j.first_channel + j.channels.index(c) for c in kept]
+        j.channels, j.first_channel = kept, first
+        first += len(kept)
+    m.data = m.data[:, cols]
+    return parse_bvh(format_bvh(m))  # as a file would hold it
+
+
+def test_hinge_fingers_in_the_hand_clip_are_grafted_whole(clip):
+    """Hand-clip finger joints with one, two or no rotation channels (ValueError before): the
+    grafted joints get three channels and carry exactly the hinge's rotation."""
+    hand = clip(MANIP["left"], 300)
+    names = [j.name for j in hand.joints]
+    keep = {n: ["Xrotation"] for n in names if n.startswith("INDEX")}
+    keep.update({n: ["Zrotation", "Xrotation"] for n in names if n.startswith("MIDDLE")})
+    keep.update({n: [] for n in names if n.startswith("PINKY")})
+    hinge = _fewer_channels(hand, keep)
+    body = clip(BANDAI_WAVE)
+    frames = np.linspace(0.0, 299.0, body.n_frames)
+    out = splice_hand(body, hinge, find_arm(body, "left"), find_arm(hinge, "left"), frames)
+    assert np.isfinite(out.data).all()
+    pip = out.joints[out.joint_index("Hand_L_INDEX_PIP_FE")]
+    assert len(pip.channels) == 3 and pip.channels[0] == "Xrotation"
+    source = slerp_sample(Rotation.from_euler("X", hinge.data[:, rotation_columns(
+        hinge.joints[hinge.joint_index("INDEX_PIP_FE")])], degrees=True).as_quat()[:, None], frames)[:, 0]
+    written = Rotation.from_euler(pip.rotation_order, out.data[:, rotation_columns(pip)], degrees=True)
+    assert np.degrees((written * Rotation.from_quat(source).inv()).magnitude()).max() < 1e-6
+
+
+def test_hinge_fingers_on_the_body_get_the_part_they_can_hold(clip):
+    """Body finger joints with a single rotation channel (mapping, not grafting): finite, and the
+    written angle follows the hand clip's bend about that axis."""
+    body = clip(CMU_WAVE, 400)
+    keep = {j.name: ["Zrotation"] for j in body.joints if "Thumb" in j.name or "FingerBase" in j.name}
+    hinge_body = _fewer_channels(body, keep)
+    hand = clip(CMU_WAVE, 400)  # the same rig's fingers: mapped joint to joint
+    frames = np.arange(400, dtype=float)
+    arm = find_arm(hinge_body, "left")
+    out = splice_hand(hinge_body, hand, arm, find_arm(hand, "left"), frames)
+    assert np.isfinite(out.data).all() and out.n_channels == hinge_body.n_channels
+    j = out.joints[out.joint_index("LThumb")]
+    assert j.channels == ["Zrotation"]
+    assert out.data[:, rotation_columns(j)].std() > 0.1  # animated from the hand clip

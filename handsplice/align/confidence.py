@@ -52,6 +52,8 @@ def fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None =
     tempo of the confident matches."""
     columns = subsample(fb, fh, path_to_columns(path, n_rows))
     confidence = sharpness(fb, fh, columns, rate)
+    if not confidence.any():  # a clip that never moves: no match is better determined than another
+        confidence = np.ones_like(confidence)
     confidence = (confidence / (np.mean(confidence) + 1e-12)) ** 2
     stiffness = s.stiffness * (rate / 60.0) ** 4  # second differences shrink with the rate squared
     if prior is not None:

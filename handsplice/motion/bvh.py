@@ -7,8 +7,10 @@ only when that fast path fails does a line-by-line Python scan run to say where 
 from __future__ import annotations
 
 import io
+import math
 import re
 import warnings
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -191,34 +193,44 @@ def check_frame_count(declared: int, rows: int, source: str, last_line: int | No
 
 
 class _Tokens:
-    """Tokens with their line numbers, split lazily so that a file missing MOTION fails at the
-    first bad token instead of tokenising 100 MB of rows."""
+    """Tokens with their line numbers, split a line at a time so that a file missing MOTION fails
+    at the first bad token instead of tokenising 100 MB of rows. Kept lean: a header of 10,000
+    joints is 200,000 tokens."""
 
     def __init__(self, text: str, source: str):
         self.source = source
         self.lines = text.split("\n")
         self._next_line = 0
-        self._buf: list[tuple[str, int]] = []  # the rest of the current line's tokens
+        self._buf: deque[tuple[str, int]] = deque()  # the rest of the current line's tokens
 
     def error(self, msg: str, line: int | None) -> BVHError:
         return BVHError(msg, source=self.source, line=line)
 
-    def peek(self) -> tuple[str | None, int]:
-        while not self._buf and self._next_line < len(self.lines):
-            line = self.lines[self._next_line]
+    def _fill(self) -> bool:
+        lines, buf = self.lines, self._buf
+        while not buf and self._next_line < len(lines):
+            line = lines[self._next_line]
             self._next_line += 1
-            self._buf = [(t, self._next_line) for t in line.replace("{", " { ").replace("}", " } ").split()]
-        return self._buf[0] if self._buf else (None, len(self.lines))
+            if "{" in line or "}" in line:
+                line = line.replace("{", " { ").replace("}", " } ")
+            no = self._next_line
+            buf.extend((t, no) for t in line.split())
+        return bool(buf)
 
-    def take(self, expected: str) -> tuple[str, int]:
-        tok, line = self.peek()
-        if tok is None:
-            raise self.error(f"unexpected end of file, expected {expected} (hierarchy truncated?)", line)
-        self._buf.pop(0)
-        return tok, line
+    def peek(self) -> tuple[str | None, int]:
+        if self._buf or self._fill():
+            return self._buf[0]
+        return None, len(self.lines)
+
+    def take(self, expected: str, *args) -> tuple[str, int]:
+        """The next token; at the end, an error saying `expected % args` was expected."""
+        if self._buf or self._fill():
+            return self._buf.popleft()
+        raise self.error(f"unexpected end of file, expected {expected % args if args else expected} "
+                         "(hierarchy truncated?)", len(self.lines))
 
     def expect(self, word: str) -> int:
-        tok, line = self.take(f"'{word}'")
+        tok, line = self.take("'%s'", word)
         if tok.upper() != word.upper():
             raise self.error(f"expected '{word}', found '{tok}'", line)
         return line
@@ -229,14 +241,14 @@ class _Tokens:
             v = float(tok)
         except ValueError:
             raise self.error(f"expected a number for {what}, found '{tok}'", line) from None
-        if not np.isfinite(v):
+        if not math.isfinite(v):
             raise self.error(f"{what} is not finite: '{tok}'", line)
         return v
 
     def rest_of_line(self, line: int) -> list[str]:
-        out = []
-        while self._buf and self._buf[0][1] == line and self._buf[0][0] != "{":
-            out.append(self._buf.pop(0)[0])
+        out, buf = [], self._buf
+        while buf and buf[0][1] == line and buf[0][0] != "{":
+            out.append(buf.popleft()[0])
         return out
 
 
@@ -319,7 +331,7 @@ def _parse_joint(t: _Tokens, line: int, parent: int, table: _JointTable) -> None
         index, line, seen_offset = stack[-1]
         joint = joints[index]
         name = joint.name
-        tok, tline = t.take(f"'}}' closing joint '{name}'")
+        tok, tline = t.take("'}' closing joint '%s'", name)
         key = tok.upper()
         if key == "}":
             if not seen_offset:
@@ -375,7 +387,7 @@ def _parse_channels(t: _Tokens, name: str) -> list[str]:
         raise t.error(f"CHANNELS count must be 0..6, got {n}", line)
     channels = []
     for _ in range(n):
-        tok, cline = t.take(f"{n} channel names")
+        tok, cline = t.take("%d channel names", n)
         if cline != line or tok in ("{", "}"):
             raise t.error(f"CHANNELS declares {n} channels but lists {len(channels)}", line)
         canon = _CHANNELS.get(tok.upper())

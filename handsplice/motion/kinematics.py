@@ -10,7 +10,7 @@ import warnings
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from handsplice.motion.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Joint, Motion
+from handsplice.motion.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Joint, Motion, joint_depths
 
 _IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 
@@ -44,13 +44,8 @@ def local_translations(motion: Motion) -> np.ndarray:
 
 
 def _parents_first(motion: Motion) -> list[int]:
-    depth = []
-    for j in motion.joints:
-        d, p = 0, j.parent
-        while p >= 0:
-            d, p = d + 1, motion.joints[p].parent
-        depth.append(d)
-    return sorted(range(len(motion.joints)), key=lambda i: depth[i])
+    depth = joint_depths([j.parent for j in motion.joints])
+    return sorted(range(len(motion.joints)), key=depth.__getitem__)
 
 
 def with_ancestors(motion: Motion, joints) -> set[int]:

@@ -17,6 +17,7 @@ finger children ends its chain and each child starts one."""
 
 from __future__ import annotations
 
+import functools
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -60,6 +61,7 @@ class _Name:
         return "".join(w for w in self.words if not w.isdigit())
 
 
+@functools.lru_cache(maxsize=1 << 16)  # role search asks about the same names many times (big rigs)
 def _parse_name(name: str) -> _Name:
     base = re.split(r"[:|]", name)[-1]
     words = [w.lower() for w in _WORD.findall(base)]

@@ -13,6 +13,21 @@ ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 
 
+def joint_depths(parents: list[int]) -> list[int]:
+    """Depth of every joint (roots 0), for parents in any order, in linear time."""
+    depth = [-1] * len(parents)
+    for i in range(len(parents)):
+        chain, j = [], i
+        while j >= 0 and depth[j] < 0:
+            chain.append(j)
+            j = parents[j]
+        d = depth[j] if j >= 0 else -1
+        for k in reversed(chain):
+            d += 1
+            depth[k] = d
+    return depth
+
+
 @dataclass
 class Joint:
     name: str

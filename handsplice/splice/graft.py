@@ -43,7 +43,10 @@ def graft_fingers(body: Motion, body_hand: int, hand: Motion, wrist: int, local:
         src = hand.joints[hj]
         is_root = src.parent == wrist
         m = scale * (align @ s if is_root else s)
-        rot_channels = [c for c in src.channels if c in ROTATION_CHANNELS] or list(DEFAULT_ORDER)
+        rot_channels = [c for c in src.channels if c in ROTATION_CHANNELS]
+        # a new joint holds the whole rotation (the alignment and reflection turn a hinge's axis):
+        # a source with fewer than three rotation channels gets the missing axes after its own
+        rot_channels += [c for c in DEFAULT_ORDER if c not in rot_channels]
         order = "".join(c[0] for c in rot_channels)
         q = local[:, hj]
         start = None

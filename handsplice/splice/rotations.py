@@ -81,7 +81,11 @@ def slerp_half(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
 def euler_channels(q: np.ndarray, order: str, start: np.ndarray | None = None) -> np.ndarray:
     """(F, 4) -> (F, 3) degrees, continuous over time (no ±180° flips), and, given `start`
     (3,) degrees, in the Euler family and turn nearest to it at frame 0 (so a rotation copied
-    from a clip keeps that clip's numbers)."""
+    from a clip keeps that clip's numbers). An `order` of fewer than three axes (a hinge joint
+    with one or two rotation channels) gets the part of each rotation it can hold: see
+    `_fewer_axes`."""
+    if len(order) < 3:
+        return _fewer_axes(q, order, start)
     angles = euler_from_quat(q, order)
     if start is None or len(angles) == 0:
         return angles
@@ -95,3 +99,21 @@ def euler_channels(q: np.ndarray, order: str, start: np.ndarray | None = None) -
         if best is None or err < best[0]:
             best = (err, cand)
     return best[1]
+
+
+def _fewer_axes(q: np.ndarray, order: str, start: np.ndarray | None) -> np.ndarray:
+    """(F, 4) -> (F, len(order)) degrees for a joint with one or two rotation channels: the
+    leading angles of the Euler triple in `order` completed with the missing axes, taking per
+    frame the triple whose angles are nearest zero (so what is dropped is as small as it can
+    be; a rotation about the joint's own axes comes out exactly), continuous over time and, given
+    `start`, in the turn nearest to it. What the channels cannot hold is lost."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    k = len(order)
+    if k == 0 or len(q) == 0:
+        return np.zeros((len(q), k))
+    full = order.upper() + "".join(a for a in "ZXY" if a not in order.upper())
+    kept = euler_from_quat(q, full, np.zeros(3))[:, :k]
+    kept = np.unwrap(kept, period=360.0, axis=0)
+    if start is not None:
+        kept = kept + 360.0 * np.round((np.asarray(start, dtype=np.float64)[:k] - kept[0]) / 360.0)
+    return kept
