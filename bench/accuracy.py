@@ -23,9 +23,12 @@ from pairs import BODY_FPS, MOCAP, SOURCES, make_pair  # noqa: E402
 
 from handsplice.align.dtw import dtw  # noqa: E402
 from handsplice.align.features import resample_track, rotated, smoothed_derivatives  # noqa: E402
-from handsplice.align.grid import pass1_band  # noqa: E402
-from handsplice.align.signals import common_markers, grid_size, sign_features  # noqa: E402
-from handsplice.align.warp import path_to_columns, smooth_monotone  # noqa: E402
+from scipy.ndimage import gaussian_filter1d  # noqa: E402
+
+from handsplice.align.constraints import knots  # noqa: E402
+from handsplice.align.grid import grid_size, pass1_band  # noqa: E402
+from handsplice.align.signals import common_markers, sign_features  # noqa: E402
+from handsplice.align.warp import path_to_columns  # noqa: E402
 from handsplice.motion.kinematics import local_rotations  # noqa: E402
 from handsplice.pipeline import splice_motions  # noqa: E402
 
@@ -41,7 +44,7 @@ def finger_error_deg(pair, motion) -> np.ndarray:
 
 
 def _warp_from_path(path, n_rows, rate, n_body, body_fps) -> np.ndarray:
-    columns = smooth_monotone(path_to_columns(path, n_rows), sigma=0.02 * rate)
+    columns = np.maximum.accumulate(gaussian_filter1d(path_to_columns(path, n_rows), 0.02 * rate, mode="nearest"))
     return np.interp(np.arange(n_body) / body_fps * rate, np.arange(n_rows), columns) / rate
 
 
@@ -63,7 +66,9 @@ def baselines(pair, result) -> dict[str, np.ndarray]:
     b = [resample_track(t, rate, 0, nb) for t in body_tracks]
     h = [resample_track(t, rate, 0, nh) for t in hand_tracks]
     s = result.settings
-    lo, hi = pass1_band(nb, nh, s, result.time_constraints, rate)
+    tc = result.time_constraints
+    ks = knots(tc, s.open_ends, (pair.body.n_frames - 1) / pair.body.fps, (pair.hand.n_frames - 1) / pair.hand.fps)
+    lo, hi = pass1_band(nb, nh, s, ks, tc, rate)
     pos_b = np.hstack([t.markers.reshape(nb, -1) for t in b])
     pos_h = np.hstack([t.markers.reshape(nh, -1) for t in h])
     out = {}
@@ -80,7 +85,7 @@ def baselines(pair, result) -> dict[str, np.ndarray]:
     b1 = [resample_track(t, rate1, 0, grid_size(pair.body.n_frames, pair.body.fps, rate1)) for t in body_tracks]
     h1 = [resample_track(t, rate1, 0, grid_size(pair.hand.n_frames, pair.hand.fps, rate1)) for t in hand_tracks]
     fb, fh = sign_features(b1, rate1, s), sign_features(h1, rate1, s)
-    lo1, hi1 = pass1_band(len(fb), len(fh), s, result.time_constraints, rate1)
+    lo1, hi1 = pass1_band(len(fb), len(fh), s, ks, tc, rate1)
     r = dtw(fb, fh, lo1, hi1, "l1", s.open_ends, s.open_ends)
     out["pass1_only"] = _warp_from_path(r.path, len(fb), rate1, pair.body.n_frames, pair.body.fps)
     return out

@@ -16,8 +16,9 @@ from pydantic import ValidationError
 
 from api_schema.constraints import Constraints
 from api_schema.options import SpliceOptions
+from handsplice.align.constraints import check_feasible, knots
 from handsplice.align.features import arm_track
-from handsplice.align.two_pass import Alignment, Settings, TimeConstraints, align, honour_constraints
+from handsplice.align.two_pass import Alignment, Settings, TimeConstraints, align
 from handsplice.errors import ConstraintError, JointRoleError, OptionsError
 from handsplice.limits import check_files
 from handsplice.motion import Motion
@@ -62,8 +63,9 @@ def parse_constraints(constraints: dict | Constraints | None) -> Constraints:
 
 
 def time_constraints(c: Constraints, body_frames: int, body_fps: float,
-                     hand_frames: int, hand_fps: float) -> TimeConstraints:
-    """Frames/seconds of each clip -> seconds, checked against each clip's range."""
+                     hand_frames: int, hand_fps: float, open_ends: bool = True) -> TimeConstraints:
+    """Frames/seconds of each clip -> seconds, checked against each clip's range and for
+    feasibility (with the endpoint mode: fixed ends pin the corners too)."""
     body_end, hand_end = (body_frames - 1) / body_fps, (hand_frames - 1) / hand_fps
 
     def check(value_t, end_t, label, what):
@@ -92,26 +94,9 @@ def time_constraints(c: Constraints, body_frames: int, body_fps: float,
         check(h1, hand_end, label, f"hand frame {r.hand[1]}")
         regions.append((b0, b1, h0, h1, r.tolerance / hand_fps))
         region_labels.append(label)
-    _check_order(pins, pin_labels, regions, region_labels)
-    return TimeConstraints(pins, pin_labels, regions, region_labels)
-
-
-def _check_order(pins, pin_labels, regions, region_labels) -> None:
-    """Constraints must not cross: later body times need later (or overlapping) hand times."""
-    knots = [(b, lo, hi, label) for (b, lo, hi), label in zip(pins, pin_labels)]
-    for (b0, b1, h0, h1, tol), label in zip(regions, region_labels):
-        knots += [(b0, h0 - tol, h0 + tol, label), (b1, h1 - tol, h1 + tol, label)]
-    knots.sort(key=lambda k: k[0])
-    latest_lo, latest_label = -np.inf, None  # the highest lower bound of any earlier constraint
-    for k, (b, lo, hi, label) in enumerate(knots):
-        if latest_label is not None and label != latest_label and hi < latest_lo - 1e-9:
-            raise ConstraintError(f"crosses {latest_label}: a later body moment cannot show an earlier hand moment",
-                                  where=label)
-        for b2, lo2, hi2, label2 in knots[:k]:
-            if abs(b2 - b) < 1e-9 and label2 != label and (hi < lo2 - 1e-9 or hi2 < lo - 1e-9):
-                raise ConstraintError(f"pins the same body frame as {label2} to another hand moment", where=label)
-        if lo > latest_lo:
-            latest_lo, latest_label = lo, label
+    tc = TimeConstraints(pins, pin_labels, regions, region_labels, body_fps, hand_fps)
+    check_feasible(knots(tc, open_ends, body_end, hand_end), tc)
+    return tc
 
 
 def _sides(options: SpliceOptions, body: Motion, hand: Motion) -> list[str]:
@@ -176,7 +161,8 @@ def check_inputs(body_path, hand_path, constraints=None, options=None) -> None:
     body = Motion(body_h.joints, body_h.frame_time, np.zeros((0, body_h.n_channels)), Path(body_path).stem)
     hand = Motion(hand_h.joints, hand_h.frame_time, np.zeros((0, hand_h.n_channels)), Path(hand_path).stem)
     _roles(opts, body, hand, _sides(opts, body, hand))
-    time_constraints(cons, body_h.n_frames, 1 / body_h.frame_time, hand_h.n_frames, 1 / hand_h.frame_time)
+    time_constraints(cons, body_h.n_frames, 1 / body_h.frame_time, hand_h.n_frames, 1 / hand_h.frame_time,
+                     opts.endpoints == "open")
 
 
 def settings_for(options: SpliceOptions) -> Settings:
@@ -203,7 +189,7 @@ def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
     opts, cons = parse_options(options), parse_constraints(constraints)
     sides = _sides(opts, body, hand)
     body_arms, hand_arms, body_torso, hand_torso = _roles(opts, body, hand, sides)
-    tc = time_constraints(cons, body.n_frames, body.fps, hand.n_frames, hand.fps)
+    tc = time_constraints(cons, body.n_frames, body.fps, hand.n_frames, hand.fps, opts.endpoints == "open")
     for clip, motion in (("body", body), ("hand", hand)):
         if motion.n_frames < 8:
             raise OptionsError(f"the {clip} clip has {motion.n_frames} frames; at least 8 are needed to align",
@@ -224,8 +210,7 @@ def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
         report("align", 0.2 + 0.6 * k / len(groups))
         result = align([body_tracks[s] for s in group], [hand_tracks[s] for s in group],
                        body.n_frames, hand.n_frames, tc, settings)
-        fixed_end = None if settings.open_ends else (hand.n_frames - 1) / hand.fps
-        hand_time = honour_constraints(result.hand_time_for_body_frame, result.unmatched, body.fps, tc, fixed_end)
+        hand_time = result.hand_time_for_body_frame
         key = group[0] if opts.per_side_warp else "both"
         warps[key] = result
         for s in group:

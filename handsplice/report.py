@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from handsplice.align.two_pass import pass1_features, pin_knots  # noqa: E402
+from handsplice.align.two_pass import pass1_features  # noqa: E402
 
 PLOT_CELLS = 400  # longest side of the plotted cost matrix
 
@@ -53,7 +53,7 @@ def _cost_matrix(result, warp) -> bytes:
 
 def _constraints(ax, result, swap: bool) -> None:
     tc = result.time_constraints
-    for b, lo, hi in pin_knots(tc):
+    for b, lo, hi in tc.pins:
         mid = 0.5 * (lo + hi)
         x, y, xerr, yerr = (mid, b, [[mid - lo], [hi - mid]], None) if swap else (b, mid, None, [[mid - lo], [hi - mid]])
         ax.errorbar(x, y, xerr=xerr, yerr=yerr, fmt="o", color="cyan", ms=4, capsize=3)

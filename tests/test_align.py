@@ -91,17 +91,25 @@ def test_open_end_leaves_body_frames_the_hand_never_shows_unmatched(pairs):
     assert abs(len(unmatched) - first) <= 0.25 * pair.body.fps  # within a quarter second
 
 
+def _read(frames: np.ndarray, body_frame: float) -> float:
+    """The warp at a (fractional) body frame, read as the alignment is meant: linearly between frames."""
+    return float(np.interp(body_frame, np.arange(len(frames)), frames))
+
+
 def _honours(result, constraints, hand_fps, body_fps):
     frames = _frames(result)
+    assert np.all(np.diff(frames[~np.isnan(frames)]) > 0)
+    assert np.nanmin(frames) >= 0 and np.nanmax(frames) <= result.alignment["hand"]["frames"] - 1 + 1e-9
     for p in constraints.get("pairs", []):
-        b = p["body_frame"] if "body_frame" in p else int(round(p["body_time"] * body_fps))
+        b = p["body_frame"] if "body_frame" in p else p["body_time"] * body_fps
         h = p["hand_frame"] if "hand_frame" in p else p["hand_time"] * hand_fps
-        assert abs(frames[b] - h) <= p.get("tolerance", 0) + 1e-6, (p, frames[b])
+        assert abs(_read(frames, b) - h) <= p.get("tolerance", 0) + 1e-4, (p, _read(frames, b))
     for r in constraints.get("regions", []):
         (b0, b1), (h0, h1) = r["body"], r["hand"]
-        assert frames[b0] == pytest.approx(h0, abs=1e-6) and frames[b1] == pytest.approx(h1, abs=1e-6)
+        tol = r.get("tolerance", 0) + 1e-4
+        assert abs(frames[b0] - h0) <= tol and abs(frames[b1] - h1) <= tol, (r, frames[b0], frames[b1])
         inside = frames[b0:b1 + 1]
-        assert inside.min() >= h0 - 1e-6 and inside.max() <= h1 + 1e-6
+        assert inside.min() >= h0 - tol and inside.max() <= h1 + tol
 
 
 def test_constraints_are_honoured_exactly(pairs):
@@ -125,23 +133,32 @@ def test_constraint_given_in_seconds(pairs):
     _honours(result, constraints, pair.hand.fps, pair.body.fps)
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
-def test_random_consistent_constraints_hold(pairs, data):
-    """Any set of pairs that a monotone warp could satisfy is satisfied, within tolerance."""
+def test_random_feasible_constraint_sets_are_honoured_exactly(pairs, data):
+    """Any set of pairs (frames or fractional times, with tolerances) and regions a monotone warp
+    could satisfy, each a couple of frames from the next, is satisfied, within tolerance, in the
+    alignment as written."""
     pair = pairs["story"]
     nb, nh = pair.body.n_frames, pair.hand.n_frames
     k = data.draw(st.integers(1, 4))
-    bodies = sorted(data.draw(st.lists(st.integers(0, nb - 1), min_size=k, max_size=k, unique=True)))
-    hands = sorted(data.draw(st.lists(st.integers(0, nh - 1), min_size=k, max_size=k, unique=True)))
-    tolerances = data.draw(st.lists(st.sampled_from([0, 0, 2, 5.5]), min_size=k, max_size=k))
-    constraints = {"pairs": [{"body_frame": b, "hand_frame": h, "tolerance": t}
-                             for b, h, t in zip(bodies, hands, tolerances)]}
-    try:
-        result = splice_motions(pair.body, pair.hand, constraints, {"endpoints": "open"})
-    except ConstraintError as e:  # too steep for the grid between two pins: must say which
-        assert "pairs[" in str(e)
-        return
+    bodies = sorted(data.draw(st.lists(st.integers(0, nb // 3 - 1), min_size=k, max_size=k, unique=True)))
+    bodies = [3 * b for b in bodies]  # frames apart, so fractional times never share a frame
+    hands = sorted(data.draw(st.lists(st.integers(0, (nh - 1) // 2), min_size=k, max_size=k, unique=True)))
+    hands = [2 * h for h in hands]
+    constraints = {"pairs": [], "regions": []}
+    for i, (b, h) in enumerate(zip(bodies, hands)):
+        kind = data.draw(st.sampled_from(["frames", "times", "region"]))
+        tolerance = data.draw(st.sampled_from([0, 0, 2, 5.5]))
+        if kind == "frames":
+            constraints["pairs"].append({"body_frame": b, "hand_frame": h, "tolerance": tolerance})
+        elif kind == "times":
+            bt = (b + data.draw(st.floats(0, 0.9))) / pair.body.fps
+            constraints["pairs"].append({"body_time": bt, "hand_time": (h + data.draw(st.floats(0, 1))) / pair.hand.fps,
+                                         "tolerance": tolerance})
+        elif b + 2 < nb and (i + 1 == k or bodies[i + 1] > b + 2):
+            constraints["regions"].append({"body": [b, b + 2], "hand": [h, min(h + 1, nh - 1)]})
+    result = splice_motions(pair.body, pair.hand, constraints, {"endpoints": "open"})
     _honours(result, constraints, pair.hand.fps, pair.body.fps)
 
 

@@ -131,7 +131,8 @@ def _restrictions(pins, rects, n: int, m: int, labels: Sequence[str]):
 
 
 def with_constraints(lo, hi, pins=(), rects=(), *, m: int, open_begin: bool = False, open_end: bool = False,
-                     labels: Sequence[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     labels: Sequence[str] | None = None, boxes=(), row_name=None,
+                     col_name=None) -> tuple[np.ndarray, np.ndarray]:
     """The band reshaped by user constraints and tightened to what a symmetric1 path can use.
 
     pins: (row, col_lo, col_hi) inclusive: body row `row` matches a hand column in that range
@@ -143,6 +144,10 @@ def with_constraints(lo, hi, pins=(), rects=(), *, m: int, open_begin: bool = Fa
     [col0, col1] in that row and the same exclusion for the others, so the path enters it at
     col0 or col0 + 1 and leaves it at col1 - 1 or col1.
     labels: one per pin then per rect, used in error messages (default "constraint k").
+    boxes: (k, row0, row1, col_lo, col_hi) inclusive: rows row0..row1 keep only those columns,
+    on behalf of labels[k] (the aligner's constraints, already in this form: constraints.py).
+    row_name, col_name: name a row / column in messages (default "body row i", "hand column j";
+    the aligner passes the user's frames and seconds).
 
     Raises ConstraintError naming the constraint(s) when one leaves the grid, two cross, or no
     path fits. The result satisfies: lo, hi nondecreasing, lo[i] < hi[i], lo[i] <= hi[i-1],
@@ -155,16 +160,16 @@ def with_constraints(lo, hi, pins=(), rects=(), *, m: int, open_begin: bool = Fa
         raise ValueError(f"band must be two non-empty arrays of equal length, got {lo.shape} and {hi.shape}")
     if m < 1 or lo.min() < 0 or hi.max() > m:
         raise ValueError(f"band columns must lie in [0, {m}]")
-    pins, rects = list(pins), list(rects)
-    count = len(pins) + len(rects)
+    pins, rects, boxes = list(pins), list(rects), list(boxes)
+    count = max(len(pins) + len(rects), max((b[0] + 1 for b in boxes), default=0))
     if labels is None:
         labels = [f"constraint {k}" for k in range(count)]
-    elif len(labels) != count:
+    elif len(labels) < count or (not boxes and len(labels) != count):
         raise ValueError(f"need one label per constraint ({count}), got {len(labels)}")
 
     lo_by = np.full(n, _BAND, np.int64)  # which constraint set each row's bound (for messages)
     hi_by = np.full(n, _BAND, np.int64)
-    for k, r0, r1, clo, chi in _restrictions(pins, rects, n, m, labels):
+    for k, r0, r1, clo, chi in _restrictions(pins, rects, n, m, labels) + boxes:
         rows = slice(r0, r1 + 1)
         lo_by[rows] = np.where(clo > lo[rows], k, lo_by[rows])
         hi_by[rows] = np.where(chi + 1 < hi[rows], k, hi_by[rows])
@@ -174,12 +179,14 @@ def with_constraints(lo, hi, pins=(), rects=(), *, m: int, open_begin: bool = Fa
     def name(k):
         return "the search band" if k == _BAND else labels[k]
 
+    row_name = row_name or (lambda i: f"body row {i}")
+    col_name = col_name or (lambda j: f"hand column {j}")
     if not open_begin and lo[0] > 0:
-        raise ConstraintError(f"{name(lo_by[0])} excludes the fixed start (0, 0): body row 0 may only use "
-                              f"hand columns >= {lo[0]} (allow an open begin for extra hand lead-in)")
+        raise ConstraintError(f"{name(lo_by[0])} excludes the fixed start: {row_name(0)} may only show "
+                              f"{col_name(lo[0])} or later (allow an open begin for extra hand lead-in)")
     if not open_end and hi[n - 1] < m:
-        raise ConstraintError(f"{name(hi_by[n - 1])} excludes the fixed end ({n - 1}, {m - 1}): body row {n - 1} "
-                              f"may only use hand columns <= {hi[n - 1] - 1} (allow an open end for extra lead-out)")
+        raise ConstraintError(f"{name(hi_by[n - 1])} excludes the fixed end: {row_name(n - 1)} may only show "
+                              f"{col_name(hi[n - 1] - 1)} or earlier (allow an open end for extra lead-out)")
 
     # monotone propagation: a path at column >= lo[r] in row r stays there in later rows, and
     # one at column < hi[r] in row r was there in every earlier row
@@ -203,15 +210,15 @@ def with_constraints(lo, hi, pins=(), rects=(), *, m: int, open_begin: bool = Fa
         hrow = i if empty[i] else i - 1
         ra, rb = int(lo_src[i]), int(hi_src[hrow])
         raise ConstraintError(_conflict(name(lo_by[ra]), ra, int(lo_p[i]), lo_by[ra],
-                                        name(hi_by[rb]), rb, int(hi_p[hrow]) - 1, hi_by[rb]))
+                                        name(hi_by[rb]), rb, int(hi_p[hrow]) - 1, hi_by[rb], row_name, col_name))
     return lo_p, hi_p
 
 
-def _conflict(a: str, ra: int, col_a: int, ka: int, b: str, rb: int, col_b: int, kb: int) -> str:
+def _conflict(a: str, ra: int, col_a: int, ka: int, b: str, rb: int, col_b: int, kb: int, row_name, col_name) -> str:
     """Why no path exists: `a` forces hand column >= col_a from body row ra on; `b` forces
     column <= col_b up to body row rb."""
-    need_a = f"hand column >= {col_a} from body row {ra} on"
-    need_b = f"hand column <= {col_b} up to body row {rb}"
+    need_a = f"{col_name(col_a)} or later from {row_name(ra)} on"
+    need_b = f"{col_name(col_b)} or earlier up to {row_name(rb)}"
     if ka == _BAND and kb == _BAND:
         return f"the search band admits no warping path: it needs {need_a} but {need_b}"
     if ka == _BAND or kb == _BAND:
@@ -219,11 +226,11 @@ def _conflict(a: str, ra: int, col_a: int, ka: int, b: str, rb: int, col_b: int,
         return f"{who} leaves no feasible path inside the search band: it needs {needs}, but the band allows only {band}"
     if ka == kb:
         return (f"{a} cannot be satisfied: it needs {need_a} but {need_b} (a region's first and last body "
-                f"rows are pinned to its corner hand columns, so the rows between must cover the hand range)")
+                f"frames are pinned to its corner hand frames, so the frames between must cover the hand range)")
     if ra < rb:
-        return (f"{a} and {b} cross: {b} puts the later body row {rb} at hand column <= {col_b}, but {a} "
-                f"puts body row {ra} at hand column >= {col_a}; a monotone alignment cannot honour both")
+        return (f"{a} and {b} cross: {b} needs {need_b}, but {a} needs {need_a}; "
+                f"a monotone alignment cannot honour both")
     if ra == rb:
-        return f"{a} and {b} contradict at body row {ra}: hand column >= {col_a} and <= {col_b}"
-    return (f"{b} and {a} leave no path between them: body row {rb} may reach hand column {col_b} at most, "
-            f"but the next row {ra} needs >= {col_a}, and one step advances at most one column")
+        return f"{a} and {b} contradict at {row_name(ra)}: {col_name(col_a)} or later and {col_name(col_b)} or earlier"
+    return (f"{b} and {a} leave no path between them: {row_name(rb)} may reach {col_name(col_b)} at most, "
+            f"but the next sample, {row_name(ra)}, needs {col_name(col_a)} or later")

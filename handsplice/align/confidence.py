@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from handsplice.align.settings import Settings
-from handsplice.align.warp import confident_fit, path_to_columns, smooth_monotone
+from handsplice.align.warp import MIN_SLOPE, Bound, confident_fit, path_to_columns
 
 
 def row_distances(a: np.ndarray, b: np.ndarray, rows_b: np.ndarray, chunk: int = 8192) -> np.ndarray:
@@ -36,37 +36,65 @@ def sharpness(fb: np.ndarray, fh: np.ndarray, cols: np.ndarray, rate: float) -> 
 
 
 def subsample(fb: np.ndarray, fh: np.ndarray, columns: np.ndarray) -> np.ndarray:
-    """Each row's match moved to the vertex of the parabola through the costs one column either
-    side: a DTW path lives on whole samples, the true match rarely does."""
-    j = np.clip(np.round(columns).astype(np.int64), 1, len(fh) - 2)
-    c_minus, c0, c_plus = (row_distances(fb, fh, j + k) for k in (-1, 0, 1))
-    curvature = c_minus - 2 * c0 + c_plus
-    delta = np.where(curvature > 1e-12, 0.5 * (c_minus - c_plus) / np.maximum(curvature, 1e-12), 0.0)
-    return j + np.clip(delta, -1.0, 1.0)
+    """Each row's match moved to the nearest point of the hand's feature curve, taken as
+    piecewise linear between its samples: a DTW path lives on whole samples, the true match
+    rarely does. A row matching its column exactly stays where it is (a clip aligned with itself
+    is the identity), and the first and last columns may move only inwards."""
+    m = len(fh)
+    j = np.clip(np.round(columns).astype(np.int64), 0, m - 1)
+    best = np.zeros(len(j))
+    best_residual = row_distances(fb, fh, j)
+    for step in (-1, 1):
+        k = np.clip(j + step, 0, m - 1)
+        offset, residual = _project(fb, fh, j, k)
+        better = (k != j) & (residual < best_residual)
+        best = np.where(better, step * offset, best)
+        best_residual = np.where(better, residual, best_residual)
+    return j + best
 
 
-def fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None = None) -> np.ndarray:
+def _project(fb, fh, j, k, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
+    """For every row i: the fraction t in [0, 1] of the segment fh[j] -> fh[k] nearest fb[i], and
+    the squared distance left there."""
+    t = np.empty(len(j))
+    residual = np.empty(len(j))
+    for start in range(0, len(j), chunk):
+        sl = slice(start, start + chunk)
+        a, d = fh[j[sl]], fh[k[sl]] - fh[j[sl]]
+        g = fb[sl] - a
+        dd = np.sum(d * d, axis=1)
+        ts = np.clip(np.sum(g * d, axis=1) / np.maximum(dd, 1e-300), 0.0, 1.0)
+        ts[dd <= 0] = 0.0
+        t[sl] = ts
+        residual[sl] = np.sum((g - ts[:, None] * d) ** 2, axis=1)
+    return t, residual
+
+
+def fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None = None,
+             bounds: list[Bound] = (), min_slope: float | np.ndarray = MIN_SLOPE) -> tuple[np.ndarray, np.ndarray]:
     """Smooth monotone warp (hand grid column per body grid row) through the confident part of a
-    DTW path; `fb`, `fh` are soft-sign features on this grid, which say where the clips move.
-    Where the matches are weak the warp follows `prior` (the previous pass) if given, else the
-    tempo of the confident matches."""
+    DTW path, and exactly within every bound; `fb`, `fh` are soft-sign features on this grid,
+    which say where the clips move. Where the matches are weak the warp follows `prior` (the
+    previous pass) if given, else the tempo of the confident matches. Returns the warp and each
+    row's confidence (mean 1 over the rows)."""
     columns = subsample(fb, fh, path_to_columns(path, n_rows))
     confidence = sharpness(fb, fh, columns, rate)
     if not confidence.any():  # a clip that never moves: no match is better determined than another
         confidence = np.ones_like(confidence)
     confidence = (confidence / (np.mean(confidence) + 1e-12)) ** 2
     stiffness = s.stiffness * (rate / 60.0) ** 4  # second differences shrink with the rate squared
+    scale = None if s.outlier_s is None else s.outlier_s * rate
     if prior is not None:
         weight = s.prior_weight
         columns = (confidence * columns + weight * prior) / (confidence + weight)
-        fit = confident_fit(columns, confidence + weight, stiffness, None, 0.0, s.robust_iterations,
-                            None if s.outlier_s is None else s.outlier_s * rate)
-        return smooth_monotone(fit, 0)
+        fit = confident_fit(columns, confidence + weight, stiffness, None, 0.0, s.robust_iterations, scale,
+                            bounds, min_slope)
+        return fit, confidence
     rows = np.arange(n_rows, dtype=float)
     w = confidence / confidence.sum()
     r_mean, c_mean = w @ rows, w @ columns
     tempo = (w @ ((rows - r_mean) * (columns - c_mean))) / max(w @ (rows - r_mean) ** 2, 1e-9)  # confident slope
     tempo_prior = s.tempo_weight * (rate / 60.0) ** 2 / (1.0 + 20.0 * confidence)  # only where matches are weak
-    fit = confident_fit(columns, confidence, stiffness, tempo, tempo_prior, s.robust_iterations,
-                        None if s.outlier_s is None else s.outlier_s * rate)
-    return smooth_monotone(fit, 0)
+    fit = confident_fit(columns, confidence, stiffness, tempo, tempo_prior, s.robust_iterations, scale,
+                        bounds, min_slope)
+    return fit, confidence

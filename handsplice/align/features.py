@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -125,16 +126,30 @@ def arm_track(motion: Motion, arm: ArmRoles, positions: np.ndarray, rotations: n
 
 
 def resample_track(track: ArmTrack, fps: float, start: float = 0.0, n: int | None = None) -> ArmTrack:
-    """Track at `fps` (linear for markers, slerp for the palm), times start + k / fps."""
+    """Track at `fps`, times start + k / fps (clipped to the clip), by cubic interpolation of
+    markers, wrist angles and the palm's quaternion (kept in one hemisphere, renormalised): a
+    clip upsampled linearly would differ from the same motion sampled at that rate by more than
+    the sub-frame accuracy the passes reach (a clip and its resampled copy must align exactly)."""
     t_src = np.arange(track.n_frames) / track.fps
     if n is None:
         n = int(np.floor((t_src[-1] - start) * fps + 1e-9)) + 1
     t = np.clip(start + np.arange(n) / fps, t_src[0], t_src[-1])
-    flat = track.markers.reshape(track.n_frames, -1)
-    markers = np.stack([np.interp(t, t_src, flat[:, c]) for c in range(flat.shape[1])], axis=1)
-    palm = Slerp(t_src, Rotation.from_quat(track.palm))(t).as_quat()
-    wrist = None if track.wrist is None else np.stack(
-        [np.interp(t, t_src, track.wrist[:, c]) for c in range(3)], axis=1)
+    if track.n_frames < 4:
+        flat = track.markers.reshape(track.n_frames, -1)
+        markers = np.stack([np.interp(t, t_src, flat[:, c]) for c in range(flat.shape[1])], axis=1)
+        palm = Slerp(t_src, Rotation.from_quat(track.palm))(t).as_quat() if track.n_frames > 1 else \
+            np.repeat(track.palm, n, axis=0)
+        wrist = None if track.wrist is None else np.stack(
+            [np.interp(t, t_src, track.wrist[:, c]) for c in range(3)], axis=1)
+    else:
+        markers = CubicSpline(t_src, track.markers.reshape(track.n_frames, -1), axis=0)(t)
+        quat = track.palm.copy()
+        flips = np.sign(np.sum(quat[1:] * quat[:-1], axis=1))
+        flips[flips == 0] = 1.0
+        quat[1:] *= np.cumprod(flips)[:, None]
+        palm = CubicSpline(t_src, quat, axis=0)(t)
+        palm /= np.linalg.norm(palm, axis=1, keepdims=True) + 1e-300
+        wrist = None if track.wrist is None else CubicSpline(t_src, track.wrist, axis=0)(t)
     return ArmTrack(track.side, fps, markers.reshape(n, *track.markers.shape[1:]), palm, wrist)
 
 

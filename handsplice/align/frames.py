@@ -11,7 +11,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from handsplice.align.features import ArmTrack, rotated
-from handsplice.align.grid import pass1_band
+from handsplice.align.constraints import Knot
+from handsplice.align.grid import grid_rate, pass1_band
 from handsplice.align.multires import dtw_auto
 from handsplice.align.settings import Settings, TimeConstraints
 from handsplice.align.signals import invariant_features, resampled, soft_signs
@@ -43,13 +44,13 @@ def match_rotation(b: list[ArmTrack], h: list[ArmTrack], path: np.ndarray) -> Ro
     return rotation
 
 
-def find_capture_rotation(body: list[ArmTrack], hand: list[ArmTrack], n_body, n_hand,
+def find_capture_rotation(body: list[ArmTrack], hand: list[ArmTrack], n_body, n_hand, ks: list[Knot],
                           c: TimeConstraints, s: Settings) -> Rotation:
     """DTW on rotation-invariant features gives matched frames, Procrustes on their markers the
     rotation; then DTW on the soft signs seen through it, and Procrustes again."""
-    rate = s.search_fps
+    rate = grid_rate(n_body, body[0].fps, s.search_fps)
     b, h = resampled(body, n_body, rate), resampled(hand, n_hand, rate)
-    lo, hi = pass1_band(b[0].n_frames, h[0].n_frames, s, c, rate)
+    lo, hi = pass1_band(b[0].n_frames, h[0].n_frames, s, ks, c, rate)
     ends = dict(open_begin=s.open_ends, open_end=s.open_ends)
     result = dtw_auto(invariant_features(b, rate, s), invariant_features(h, rate, s), lo, hi, "sqeuclidean", **ends)
     rotation = match_rotation(b, h, result.path)

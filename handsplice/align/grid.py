@@ -1,4 +1,6 @@
-"""Search bands on a grid of `rate` samples per second: the pass-1 band and the user's constraints."""
+"""Time grids of the passes, and their search bands: the automatic band of pass 1 (and of the
+capture-frame search), widened where a constraint lies outside it, and every band reshaped by
+the constraints."""
 
 from __future__ import annotations
 
@@ -7,27 +9,69 @@ import math
 import numpy as np
 
 from handsplice.align import band as bands
+from handsplice.align.constraints import Knot, band_restrictions, describe
 from handsplice.align.settings import Settings, TimeConstraints
 
 
-def constraint_band(n, m, c: TimeConstraints, rate, lo, hi, open_ends) -> tuple[np.ndarray, np.ndarray]:
-    """Intersect a band with the constraints expressed on a grid of `rate` samples per second."""
-    def row(t):
-        return int(min(max(round(t * rate), 0), n - 1))
-
-    def cols(t0, t1):
-        return int(min(max(math.floor(t0 * rate + 1e-9), 0), m - 1)), int(min(max(math.ceil(t1 * rate - 1e-9), 0), m - 1))
-
-    pins = [(row(b), *cols(h0, h1)) for b, h0, h1 in c.pins]
-    rects = []
-    for b0, b1, h0, h1, tol in c.regions:
-        rects.append((row(b0), row(b1), cols(h0, h0)[0], cols(h1, h1)[1], int(math.ceil(tol * rate - 1e-9))))
-    return bands.with_constraints(lo, hi, pins, rects, m=m, open_begin=open_ends, open_end=open_ends,
-                                  labels=list(c.pin_labels) + list(c.region_labels))
+def grid_rate(n_frames: int, fps: float, rate: float) -> float:
+    """`rate`, nudged so the clip's last frame falls on a grid sample: the grid is counted from
+    the frame count, so a frame time stored rounded (CMU's .0083333) cannot drop the last frame."""
+    duration = (n_frames - 1) / fps
+    if duration <= 0:
+        return rate
+    return max(round(duration * rate), 1) / duration
 
 
-def pass1_band(n, m, s: Settings, c: TimeConstraints, rate) -> tuple[np.ndarray, np.ndarray]:
+def grid_size(n_frames: int, fps: float, rate: float) -> int:
+    """Samples of a grid of `rate` per second that reach the clip's last frame (the last may sit a
+    hair past it, where a rounded frame time leaves the end a few millionths of a sample short)."""
+    x = (n_frames - 1) / fps * rate
+    return int(math.ceil(x - min(0.5, 1e-5 * x + 1e-6))) + 1
+
+
+def constraint_band(n: int, m: int, ks: list[Knot], c: TimeConstraints, rate: float, lo, hi,
+                    open_ends: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Intersect a band with the constraints on a grid of `rate` samples per second."""
+    row_name, col_name = describe(rate, c.body_fps, c.hand_fps)
+    return bands.with_constraints(lo, hi, boxes=band_restrictions(ks, rate, n, m), m=m, open_begin=open_ends,
+                                  open_end=open_ends, labels=[k.label for k in ks],
+                                  row_name=row_name, col_name=col_name)
+
+
+def automatic_band(n: int, m: int, s: Settings) -> tuple[np.ndarray, np.ndarray, int]:
+    """Sakoe-Chiba band around the diagonal, and its radius (in samples)."""
     radius_fraction = s.band_pass1 if s.band_pass1 is not None else 0.3
     radius = max(int(math.ceil(radius_fraction * max(n, m))), abs(n - m) + 2, 3)
-    lo, hi = bands.sakoe_chiba(n, m, radius)
-    return constraint_band(n, m, c, rate, lo, hi, s.open_ends)
+    return (*bands.sakoe_chiba(n, m, radius), radius)
+
+
+def widened(lo, hi, m: int, ks: list[Knot], rate: float, radius: int) -> tuple[np.ndarray, np.ndarray]:
+    """The band, and where a knot lies outside it, also the cells within `radius` of the line
+    through the knots (continued at the band's own slope past the first and last): a constraint
+    steers the search, it is never refused for lying off the automatic band."""
+    n = len(lo)
+    user = [k for k in ks if k.user]
+    if not user or n < 2:
+        return lo, hi
+    rows = np.array([min(max(k.body_t * rate, 0), n - 1) for k in user])
+    cols = np.array([0.5 * (k.hand_lo + k.hand_hi) * rate for k in user])
+    r = np.clip(np.round(rows).astype(np.int64), 0, n - 1)
+    outside = (np.floor(cols) < lo[r]) | (np.ceil(cols) >= hi[r])
+    if not outside.any():
+        return lo, hi
+    slope = (m - 1) / (n - 1)
+    rows = np.concatenate([[rows[0] - n], rows, [rows[-1] + n]])
+    cols = np.concatenate([[cols[0] - n * slope], cols, [cols[-1] + n * slope]])
+    guide = np.maximum.accumulate(np.clip(np.interp(np.arange(n), rows, cols), 0, m - 1))
+    path = np.stack([np.arange(n), np.round(guide).astype(np.int64)], axis=1)
+    glo, ghi = bands.around_path(path, n, m, radius)
+    return np.minimum(lo, glo), np.maximum(hi, ghi)
+
+
+def pass1_band(n: int, m: int, s: Settings, ks: list[Knot], c: TimeConstraints,
+               rate: float) -> tuple[np.ndarray, np.ndarray]:
+    """The band of pass 1 and of the capture-frame search: automatic, widened to every knot,
+    reshaped by the knots."""
+    lo, hi, radius = automatic_band(n, m, s)
+    lo, hi = widened(lo, hi, m, ks, rate, radius)
+    return constraint_band(n, m, ks, c, rate, lo, hi, s.open_ends)

@@ -39,3 +39,5 @@ class TimeConstraints:
     pin_labels: list[str] = field(default_factory=list)
     regions: list[tuple[float, float, float, float, float]] = field(default_factory=list)
     region_labels: list[str] = field(default_factory=list)
+    body_fps: float | None = None  # the clips' rates, to name moments in frames in messages
+    hand_fps: float | None = None

@@ -5,18 +5,13 @@ features no capture rotation changes. All of them ignore a gesture's amplitude, 
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from handsplice.align.features import (ArmTrack, dead_zone_signs, resample_track, rotated,
                                        smoothed_derivatives)
+from handsplice.align.grid import grid_size
 from handsplice.align.settings import Settings
-
-
-def grid_size(n_frames: int, fps: float, rate: float) -> int:
-    return int(math.floor((n_frames - 1) / fps * rate + 1e-9)) + 1
 
 
 def resampled(tracks: list[ArmTrack], n_frames: int, rate: float) -> list[ArmTrack]:

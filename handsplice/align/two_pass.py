@@ -18,18 +18,18 @@ from scipy.spatial.transform import Rotation
 
 from handsplice.align import band as bands
 from handsplice.align.confidence import fit_warp
+from handsplice.align.constraints import Knot, check_feasible, fit_bounds, knots, slope_floor
 from handsplice.align.dtw import band_cost, dtw_cost
 from handsplice.align.features import ArmTrack, rotated
 from handsplice.align.frames import find_capture_rotation, match_rotation
-from handsplice.align.grid import constraint_band, pass1_band
+from handsplice.align.grid import constraint_band, grid_rate, pass1_band
 from handsplice.align.multires import dtw_auto
 from handsplice.align.settings import Settings, TimeConstraints
-from handsplice.align.signals import (common_markers, grid_size, pass1_cost_features, pass2_features,
-                                      resampled, soft_signs)
-from handsplice.align.warp import path_to_columns, through_knots
+from handsplice.align.signals import common_markers, pass1_cost_features, pass2_features, resampled, soft_signs
+from handsplice.align.warp import path_to_columns
+from handsplice.errors import ConstraintError
 
-__all__ = ["Alignment", "PassResult", "Settings", "TimeConstraints", "align", "grid_size", "honour_constraints",
-           "pass1_features", "pin_knots"]
+__all__ = ["Alignment", "PassResult", "Settings", "TimeConstraints", "align", "pass1_features"]
 
 
 @dataclass
@@ -45,8 +45,9 @@ class PassResult:
 
 @dataclass
 class Alignment:
-    hand_time_for_body_frame: np.ndarray  # (n_body,) seconds into the hand clip
+    hand_time_for_body_frame: np.ndarray  # (n_body,) seconds into the hand clip; NaN where unmatched
     unmatched: np.ndarray  # (n_body,) bool: body frames an open end leaves without a hand moment
+    determination: np.ndarray  # (n_body,) how well each body frame's match is determined (mean 1)
     capture_rotation: Rotation  # hand capture frame -> body torso frame
     pass1: PassResult
     pass2: PassResult
@@ -91,35 +92,43 @@ def align(body: list[ArmTrack], hand: list[ArmTrack], n_body: int, n_hand: int,
     s = settings or Settings()
     c = constraints or TimeConstraints()
     body, hand = common_markers(body, hand)
-    rotation = find_capture_rotation(body, hand, n_body, n_hand, c, s)
-    result = _two_passes(body, hand, n_body, n_hand, c, s, rotation)
+    ks = knots(c, s.open_ends, (n_body - 1) / body[0].fps, (n_hand - 1) / hand[0].fps)
+    check_feasible(ks, c)
+    rotation = find_capture_rotation(body, hand, n_body, n_hand, ks, c, s)
+    result = _two_passes(body, hand, n_body, n_hand, ks, c, s, rotation)
     for _ in range(s.capture_rounds - 1):
-        rows = np.arange(n_body)
-        cols = np.clip(np.round(result.hand_time_for_body_frame * hand[0].fps), 0, n_hand - 1).astype(np.int64)
+        matched = ~np.isnan(result.hand_time_for_body_frame)
+        rows = np.flatnonzero(matched)
+        cols = np.clip(np.round(result.hand_time_for_body_frame[rows] * hand[0].fps), 0, n_hand - 1).astype(np.int64)
         rotation = match_rotation(body, hand, np.stack([rows, cols], axis=1))
-        result = _two_passes(body, hand, n_body, n_hand, c, s, rotation)
+        result = _two_passes(body, hand, n_body, n_hand, ks, c, s, rotation)
     return result
 
 
-def _two_passes(body, hand, n_body, n_hand, c: TimeConstraints, s: Settings, rotation: Rotation) -> Alignment:
+def _two_passes(body, hand, n_body, n_hand, ks: list[Knot], c: TimeConstraints, s: Settings,
+                rotation: Rotation) -> Alignment:
     hand = [rotated(t, rotation) for t in hand]
+    body_fps = body[0].fps
 
     # Pass 1: phases, from the signs of the derivatives.
-    rate1 = s.coarse_fps
+    rate1 = grid_rate(n_body, body_fps, s.coarse_fps)
     b1, h1 = resampled(body, n_body, rate1), resampled(hand, n_hand, rate1)
     f_body, f_hand = pass1_cost_features(b1, rate1, s), pass1_cost_features(h1, rate1, s)
-    lo1, hi1 = pass1_band(len(f_body), len(f_hand), s, c, rate1)
+    n1 = len(f_body)
+    lo1, hi1 = pass1_band(n1, len(f_hand), s, ks, c, rate1)
     r1 = _pass1_dtw(f_body, f_hand, lo1, hi1, s)
-    pass1 = PassResult(rate1, r1.distance, r1.path, lo1, hi1, len(f_body), len(f_hand))
+    pass1 = PassResult(rate1, r1.distance, r1.path, lo1, hi1, n1, len(f_hand))
 
     # Pass 2: within phases, in a narrow band around pass 1.
     # 120 Hz, or the clips' own rate if lower; long takes come down towards 60 Hz to keep pass 2's
     # band (and its memory) bounded: fine_max_rows body rows at most, while that is above 60 Hz.
-    duration = (n_body - 1) / body[0].fps
-    rate2 = min(s.fine_fps, max(body[0].fps, hand[0].fps), max(s.fine_max_rows / max(duration, 1e-9), 2 * s.coarse_fps))
+    duration = (n_body - 1) / body_fps
+    rate2 = min(s.fine_fps, min(body_fps, hand[0].fps), max(s.fine_max_rows / max(duration, 1e-9), 2 * s.coarse_fps))
+    rate2 = grid_rate(n_body, body_fps, rate2)
     b2, h2 = resampled(body, n_body, rate2), resampled(hand, n_hand, rate2)
     n2, m2 = b2[0].n_frames, h2[0].n_frames
-    coarse_cols = fit_warp(soft_signs(b1, rate1, s), soft_signs(h1, rate1, s), r1.path, len(f_body), rate1, s)
+    coarse_cols, _ = fit_warp(soft_signs(b1, rate1, s), soft_signs(h1, rate1, s), r1.path, n1, rate1, s,
+                              bounds=fit_bounds(ks, rate1, n1), min_slope=slope_floor(ks, rate1, n1))
     fine_cols = np.interp(np.arange(n2) / rate2 * rate1, np.arange(len(f_body)), coarse_cols) * rate2 / rate1
     h2 = _palms_matched(b2, h2, np.clip(np.round(fine_cols), 0, m2 - 1).astype(np.int64))
     span = slice(int(np.floor(max(fine_cols.min(), 0))), int(np.ceil(min(fine_cols.max(), m2 - 1))) + 1)
@@ -134,14 +143,21 @@ def _two_passes(body, hand, n_body, n_hand, c: TimeConstraints, s: Settings, rot
     lo2, hi2 = np.minimum(lo_fit, lo_raw), np.maximum(hi_fit, hi_raw)
     if not s.open_ends:  # the fixed corners, wherever the rows' mean columns put the band
         lo2[0], hi2[-1] = 0, m2
-    lo2, hi2 = constraint_band(n2, m2, c, rate2, lo2, hi2, s.open_ends)
+    lo2, hi2 = constraint_band(n2, m2, ks, c, rate2, lo2, hi2, s.open_ends)
     cost = _pass2_cost(b2, h2, fb, fh, lo2, hi2, s)
     r2 = dtw_cost(cost, lo2, hi2, m2, open_begin=s.open_ends, open_end=s.open_ends)
     pass2 = PassResult(rate2, r2.distance, r2.path, lo2, hi2, n2, m2)
 
-    columns = fit_warp(fb, fh, r2.path, n2, rate2, s, prior=fine_cols)
-    hand_time, unmatched = _to_body_frames(columns, r2.path, n2, m2, rate2, n_body, body[0].fps, s)
-    return Alignment(hand_time, unmatched, rotation, pass1, pass2, [t.side for t in body])
+    columns, determination = fit_warp(fb, fh, r2.path, n2, rate2, s, prior=fine_cols,
+                                      bounds=fit_bounds(ks, rate2, n2, body_fps, n_body),
+                                      min_slope=slope_floor(ks, rate2, n2))
+    _check_honoured(columns, ks, rate2, n2, body_fps, n_body)
+    hand_time, unmatched = _to_body_frames(columns, r2.path, n2, m2, rate2, n_body, body_fps, s)
+    hand_time = np.clip(hand_time, 0.0, (n_hand - 1) / hand[0].fps)
+    body_rows = np.arange(n_body) / body_fps * rate2
+    hand_time[_unconstrained(unmatched, ks, body_fps)] = np.nan
+    return Alignment(hand_time, unmatched, np.interp(body_rows, np.arange(n2), determination), rotation,
+                     pass1, pass2, [t.side for t in body])
 
 
 def _palms_matched(body: list[ArmTrack], hand: list[ArmTrack], cols: np.ndarray) -> list[ArmTrack]:
@@ -204,27 +220,24 @@ def _to_body_frames(columns, path, n_rows, n_cols, rate, n_body, body_fps, s: Se
     return hand_time, unmatched
 
 
-def pin_knots(c: TimeConstraints) -> list[tuple[float, float, float]]:
-    """Every constraint as (body_t, hand_lo_t, hand_hi_t), region corners included."""
-    knots = list(c.pins)
-    for b0, b1, h0, h1, tol in c.regions:
-        knots += [(b0, h0 - tol, h0 + tol), (b1, h1 - tol, h1 + tol)]
-    return knots
+def _check_honoured(columns, ks: list[Knot], rate, n_rows, body_fps, n_body) -> None:
+    """Every constraint holds in the finished warp, or the request is refused: never a silent
+    best effort (the feasibility check in the user's units should leave nothing to refuse here)."""
+    for knot, bound in zip(ks, fit_bounds(ks, rate, n_rows, body_fps, n_body)):
+        value = float(bound.weights @ columns[bound.rows])
+        slack = 1e-6 * (1 + abs(value))
+        if knot.user and not bound.lo - slack <= value <= bound.hi + slack:
+            raise ConstraintError("cannot be honoured together with the constraints near it (the warp is "
+                                  "given per body frame, linear between frames): move it or give it a tolerance",
+                                  where=knot.label)
 
 
-def honour_constraints(hand_time: np.ndarray, unmatched: np.ndarray, body_fps: float, c: TimeConstraints,
-                       fixed_end_t: float | None) -> np.ndarray:
-    """Bend the warp (hand seconds per body frame) exactly through every constraint; with fixed
-    ends, also through (first frame, 0) and (last frame, `fixed_end_t`). Unmatched body frames
-    become NaN, except where a constraint says what they match."""
-    knots = [(bt * body_fps, lo, hi) for bt, lo, hi in pin_knots(c)]
-    if fixed_end_t is not None:
-        knots += [(0.0, 0.0, 0.0), (len(hand_time) - 1.0, fixed_end_t, fixed_end_t)]
-    out = through_knots(hand_time, knots)
-    rows = np.arange(len(out))
-    lead = rows < (np.argmin(unmatched) if not unmatched.all() else len(out))  # the leading run
+def _unconstrained(unmatched: np.ndarray, ks: list[Knot], body_fps: float) -> np.ndarray:
+    """Unmatched body frames no constraint speaks for: those before the first user knot in the
+    leading unmatched run, and after the last one in the trailing run."""
+    frames = np.arange(len(unmatched))
+    lead = frames < (np.argmin(unmatched) if not unmatched.all() else len(unmatched))
     tail = ~lead & unmatched
-    first = min((k[0] for k in knots), default=np.inf)
-    last = max((k[0] for k in knots), default=-np.inf)
-    out[(lead & unmatched & (rows < first)) | (tail & (rows > last))] = np.nan
-    return out
+    user = [k.body_t * body_fps for k in ks if k.user]
+    first, last = min(user, default=np.inf), max(user, default=-np.inf)
+    return (lead & unmatched & (frames < first - 1e-9)) | (tail & (frames > last + 1e-9))
