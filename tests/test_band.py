@@ -210,7 +210,7 @@ def test_constraint_outside_a_narrow_band_is_named():
 
 def test_constraint_against_a_fixed_end_is_named_and_open_end_fixes_it():
     band = full_band(10, 10)
-    with pytest.raises(ConstraintError, match=r"pairs\[0\].*fixed end \(9, 9\)"):
+    with pytest.raises(ConstraintError, match=r"pairs\[0\].*excludes the fixed end: body row 9 may only show hand column 4"):
         with_constraints(*band, pins=[(9, 4, 4)], m=10, labels=LABELS[:1])
     with pytest.raises(ConstraintError, match=r"constraint 0 excludes the fixed start"):
         with_constraints(*band, pins=[(0, 3, 5)], m=10)

@@ -7,13 +7,14 @@ on either side, and nothing is remapped afterwards."""
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import clarabel
 from scipy.linalg import solveh_banded
 from scipy.sparse import bmat, csc_matrix, diags, triu, vstack
-from scipy.sparse.linalg import spsolve
+from scipy.sparse.linalg import MatrixRankWarning, spsolve
 
 MIN_SLOPE = 1e-3  # hand samples per body sample: strictly increasing even through a hold
 
@@ -193,10 +194,14 @@ class _BoundedSolver:
         if C.shape[0] == 0:
             return x
         K = bmat([[P, C.T], [C, None]], format="csc")
-        try:
-            exact = spsolve(K, np.concatenate([rhs, d]))[:n]
-        except Exception:  # a singular active set (never seen): the programme's answer stands
-            return x
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", MatrixRankWarning)
+            try:
+                exact = spsolve(K, np.concatenate([rhs, d]))[:n]
+            except (RuntimeError, ValueError):
+                return x
+        # a degenerate set of touched limits (e.g. pins and slope floors saying the same thing):
+        # the programme's answer, within its 1e-10 tolerance, stands
         if not np.all(np.isfinite(exact)) or not self._feasible(exact, 1e-6):
             return x
         return exact
