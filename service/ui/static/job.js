@@ -51,7 +51,7 @@ function summary(job) {
       downloadLink(job.links.result, "result"), " · ", downloadLink(job.links.alignment, "alignment"), " · ",
       downloadLink(job.links.report, "report")));
   }
-  $("summary").replaceChildren(...parts);
+  $("summary").replaceChildren(...parts.filter(Boolean));
   if (job.error) showError(errorBox, { code: job.error.code, message: job.error.message, name: "job" });
 }
 
@@ -264,7 +264,7 @@ function zoomOnHand() {
   const side = (S.alignment.sides || [])[0];
   const named = S.job.options?.joint_map?.body?.[side]?.hand;
   const hand = S.bodyView?.findHand(side, named);
-  if (hand) S.bodyView.follow(hand, S.bodyView.spanOf(hand) * 2.2);
+  if (hand) S.bodyView.zoomOn(hand);
   S.bodyView?.render();
 }
 

@@ -74,9 +74,13 @@ export class ClipView {
   _addJointDots() {
     const geometry = new THREE.SphereGeometry(1, 10, 8);
     const material = new THREE.MeshBasicMaterial({ color: 0xffffff });
+    // Small enough not to hide the bones either side (fingers are short; zoomed in, they matter).
+    // A joint at its parent's place (zero offset) has no dot of its own.
+    const length = (b) => (b.parent && b.parent.isBone ? b.position.length() : Infinity);
+    const next = (b) => b.children.filter((c) => c.isBone).flatMap((c) => (length(c) > 0 ? [length(c)] : next(c)));
     for (const bone of this.bones) {
-      const boneLength = bone.parent && bone.parent.isBone ? bone.position.length() : Infinity;
-      const r = Math.min(this.size * 0.006, 0.3 * boneLength);
+      if (length(bone) === 0) continue;
+      const r = Math.min(this.size * 0.004, 0.12 * Math.min(length(bone), ...next(bone)));
       if (!(r > 0)) continue;
       const dot = new THREE.Mesh(geometry, material);
       dot.scale.setScalar(r);
@@ -137,8 +141,20 @@ export class ClipView {
   frameAll({ recenter = false } = {}) {
     const center = boxOf(this.bones).getCenter(new THREE.Vector3());
     const root = this.root.getWorldPosition(new THREE.Vector3());
-    this.follow(this.root, this.size * 1.9, center.sub(root));
+    this.follow(this.root, this.size * 1.6, center.sub(root));
     this.recenter = recenter;
+  }
+
+  // Close on `bone` (a hand), the camera on its far side from the rest of the body, so nothing of
+  // the body comes between.
+  zoomOn(bone) {
+    const at = bone.getWorldPosition(new THREE.Vector3());
+    const away = at.clone().sub(boxOf(this.bones).getCenter(new THREE.Vector3()));
+    const up = this.camera.up.clone();
+    away.addScaledVector(up, -away.dot(up)).normalize().addScaledVector(up, 0.5);
+    this.camera.position.copy(at).add(away);
+    this.controls.target.copy(at);
+    this.follow(bone, this.spanOf(bone) * 2.5);
   }
 
   // Size of the joints under `bone` (a hand's span), for the zoom distance.
