@@ -96,17 +96,30 @@ class Report(BaseModel):
     plots: list[ReportPlot] = Field(description="Cost matrix with band, constraints and path; the warp curve.")
 
 
-class ErrorBody(BaseModel):
-    """Every 4xx/5xx answer has this shape."""
+class Problem(BaseModel):
+    """Every 4xx/5xx answer: RFC 9457 problem details (`application/problem+json`). Clients read `code`."""
 
-    model_config = ConfigDict(json_schema_extra={"examples": [
-        {"code": "bvh_invalid", "message": "hand 'take12_hands.bvh' line 14: expected CHANNELS, got 'OFFSET'", "part": "hand"}]})
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "type": "urn:handsplice:problem:bvh_invalid", "title": "Unprocessable Content", "status": 422,
+        "detail": "hand 'take12_hands.bvh' line 14: expected CHANNELS, got 'OFFSET'",
+        "code": "bvh_invalid", "message": "hand 'take12_hands.bvh' line 14: expected CHANNELS, got 'OFFSET'",
+        "part": "hand", "request_id": "5b0e4c1f9d2a4e7f"}]})
 
-    code: str = Field(description="Machine-readable, stable.")
-    message: str = Field(description="Human-readable: which part, and why.")
-    part: str | None = Field(None, description="Request part at fault: body, hand, constraints, options, metadata, query.")
-    status: JobState | None = Field(None, description="Job status, on 409 for results of an unfinished job.")
+    type: str = Field(description="URI naming the problem type: `urn:handsplice:problem:<code>`.")
+    title: str = Field(description="Short summary of the problem type (the HTTP status phrase).")
+    status: int = Field(description="HTTP status code of this answer.")
+    detail: str = Field(description="Human-readable: which part, and why (the same text as `message`).")
+    code: str = Field(description="Machine-readable, stable, snake_case.")
+    message: str = Field(description="Same as `detail` (kept for clients of the first API version).")
+    part: str | None = Field(None, description="Request part at fault: body, hand, constraints, options, metadata, "
+                                               "query, header.")
+    limit: str | None = Field(None, description="On limit refusals: the limit exceeded (its env var).")
+    job_status: JobState | None = Field(None, description="Job status, on 409 for results of an unfinished job.")
+    request_id: str | None = Field(None, description="Also in the X-Request-ID header and in the service's logs.")
     details: list[dict[str, Any]] | None = Field(None, description="Field-level validation errors, when there are several.")
+
+
+ErrorBody = Problem  # the name before problem details
 
 
 class Health(BaseModel):

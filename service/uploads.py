@@ -6,6 +6,8 @@ flat for any size) and stops at the first byte over the limit."""
 
 from __future__ import annotations
 
+import asyncio
+import time
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import PurePosixPath, PureWindowsPath
@@ -14,7 +16,8 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.requests import ClientDisconnect, Request
 
 from api_schema.jobs import InputFile
-from service.errors import ApiError
+from service import metrics
+from service.errors import ApiError, storage_error
 from service.settings import Settings
 from lifecycle.storage import BlobStore
 
@@ -80,12 +83,14 @@ class _Parts:
         if self.out is not None:
             if self.size > self.settings.max_upload_bytes:
                 raise ApiError(413, "upload_too_large", f"{self.name}: file is larger than the "
-                               f"{self.settings.max_upload_mb:g} MB limit", part=self.name)
+                               f"{self.settings.max_upload_mb:g} MB limit", part=self.name,
+                               limit="HANDSPLICE_MAX_UPLOAD_MB")
             self.out.write(data[start:end])
+            metrics.observe_upload(self.name, n)
         else:
             if self.size > self.settings.max_field_kb * 1024:
                 raise ApiError(413, "part_too_large", f"{self.name}: larger than {self.settings.max_field_kb} KB",
-                               part=self.name)
+                               part=self.name, limit="HANDSPLICE_MAX_FIELD_KB")
             self.buf += data[start:end]
 
     def on_part_end(self):
@@ -107,6 +112,32 @@ def _abort(parts: _Parts, e: BaseException | None) -> None:
         pass
 
 
+async def _chunks(request: Request, settings: Settings, limit: int):
+    """The request body, bounded: total bytes (chunked uploads have no Content-Length to check
+    first), the wait for each chunk and the whole upload's time."""
+    stream, total = request.stream().__aiter__(), 0
+    deadline = time.monotonic() + settings.upload_timeout_s
+    while True:
+        wait = min(settings.upload_read_timeout_s, deadline - time.monotonic())
+        try:
+            chunk = await asyncio.wait_for(stream.__anext__(), timeout=max(wait, 0.001))
+        except StopAsyncIteration:
+            return
+        except asyncio.TimeoutError:
+            slow = time.monotonic() >= deadline
+            raise ApiError(408, "upload_timeout", (
+                f"the upload took longer than {settings.upload_timeout_s:g} s (HANDSPLICE_UPLOAD_TIMEOUT_S)" if slow
+                else f"no bytes for {settings.upload_read_timeout_s:g} s (HANDSPLICE_UPLOAD_READ_TIMEOUT_S)"),
+                limit="HANDSPLICE_UPLOAD_TIMEOUT_S" if slow else "HANDSPLICE_UPLOAD_READ_TIMEOUT_S",
+                headers={"Connection": "close"}) from None
+        total += len(chunk)
+        if total > limit:
+            raise ApiError(413, "upload_too_large", f"request body is larger than {limit / 2**20:.1f} MB, what two "
+                           f"{settings.max_upload_mb:g} MB files and the JSON parts need",
+                           limit="HANDSPLICE_MAX_UPLOAD_MB", headers={"Connection": "close"})
+        yield chunk
+
+
 async def receive(request: Request, store: BlobStore, keys: dict[str, str], settings: Settings) -> Upload:
     ctype, params = parse_options_header(request.headers.get("content-type"))
     if ctype != b"multipart/form-data":
@@ -118,18 +149,22 @@ async def receive(request: Request, store: BlobStore, keys: dict[str, str], sett
     length = request.headers.get("content-length")
     if length and length.isdigit() and int(length) > limit:
         raise ApiError(413, "upload_too_large", f"request of {int(length) / 2**20:.1f} MB exceeds what two "
-                       f"{settings.max_upload_mb:g} MB files need")
+                       f"{settings.max_upload_mb:g} MB files need", limit="HANDSPLICE_MAX_UPLOAD_MB",
+                       headers={"Connection": "close"})
     parts = _Parts(store, keys, settings)
     callbacks = {k: getattr(parts, k) for k in ("on_part_begin", "on_header_field", "on_header_value",
                                                   "on_header_end", "on_headers_finished", "on_part_data", "on_part_end")}
     parser = MultipartParser(boundary, callbacks)
     try:
-        async for chunk in request.stream():
+        async for chunk in _chunks(request, settings, limit):
             parser.write(chunk)
         parser.finalize()
     except ApiError as e:
         _abort(parts, e)
         raise
+    except OSError as e:  # the blob store: full disk, gone mount
+        _abort(parts, e)
+        raise storage_error(e, f"storing part {parts.name!r}") from None
     except ClientDisconnect as e:
         _abort(parts, e)
         raise ApiError(400, "malformed_multipart", "the client went away before the upload ended")
