@@ -124,5 +124,5 @@ ErrorBody = Problem  # the name before problem details
 
 class Health(BaseModel):
     status: Literal["ok", "unavailable"]
-    checks: dict[str, str] = Field(default_factory=dict)
+    checks: dict[str, str] | None = Field(None, description="What each check found (admin key, or no keys set).")
     workers: int | None = None

@@ -1,4 +1,4 @@
-"""`handsplice splice | serve | worker | submit | batch` (submit and batch: handsplice/cli_remote.py).
+"""`handsplice splice | serve | worker | submit | batch | keys` (submit and batch: handsplice/cli_remote.py).
 
 Exit status: 0 on success, 2 for bad input (one line on stderr saying where and why), 1 otherwise."""
 
@@ -52,6 +52,10 @@ def _parser() -> argparse.ArgumentParser:
     from handsplice import cli_remote
 
     cli_remote.add_parsers(sub)
+
+    from service import keys  # `handsplice keys ...`
+
+    keys.add_cli(sub)
     return parser
 
 
@@ -108,6 +112,10 @@ def main(argv: list[str] | None = None) -> int:
             from handsplice import cli_remote
 
             return cli_remote.run(args)
+        if args.command == "keys":
+            from service import keys
+
+            return keys.run_cli(args, sys.stdout, sys.stderr)
         if args.command == "serve":
             from service.runner import serve
 

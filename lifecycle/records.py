@@ -11,10 +11,16 @@ import time
 from datetime import datetime, timezone
 from typing import Any, Callable
 
+import logging
+
 import redis
 from pydantic import BaseModel, Field
 
 from api_schema.jobs import ACTIVE_STATES, TERMINAL_STATES, InputFile, JobError, JobState
+from lifecycle import metrics, tenancy
+
+
+log = logging.getLogger("handsplice.records")
 
 log = logging.getLogger("handsplice.records")
 
@@ -43,6 +49,18 @@ class JobRecord(BaseModel):
     costs: Any = None
     parent_job: str | None = None  # the job this one was resubmitted from (POST from_job)
     notify: dict[str, Any] | None = None  # webhook: {"url", "events"} (lifecycle/webhooks.py)
+    tenant: str | None = None  # who created it (service/auth.py); None: the open service
+
+
+def _readable(raw: bytes | None) -> JobRecord | None:
+    """One unreadable record (an older or broken one) must not break a listing for everyone."""
+    if not raw:
+        return None
+    try:
+        return JobRecord.model_validate_json(raw)
+    except ValueError as e:
+        log.error("skipping an unreadable job record: %s", str(e)[:300])
+        return None
 
 
 class Records:
@@ -73,6 +91,7 @@ class Records:
             p.set(self._key(rec.id), rec.model_dump_json())
             p.zadd(self._all, {rec.id: score})
             p.zadd(self._by_status(rec.status), {rec.id: score})
+            tenancy.write_new(p, self.ns, rec)
             p.execute()
 
     def get(self, job_id: str) -> JobRecord | None:
@@ -102,6 +121,8 @@ class Records:
                         p.zadd(self._by_status(new.status), {job_id: score})
                     if new.status in TERMINAL_STATES and new.finished_at:
                         p.zadd(self._ends, {job_id: new.finished_at.timestamp()})
+                    tenancy.write_change(p, self.ns, old, new)
+                    metrics.write_change(p, self.ns, old, new)
                     p.execute()
                     if self.on_end and new.status in TERMINAL_STATES and old.status not in TERMINAL_STATES:
                         self._ended(new)
@@ -140,7 +161,10 @@ class Records:
         return self.update(job_id, change)
 
     def delete(self, job_id: str) -> None:
+        rec = self.get(job_id)
         with self.conn.pipeline() as p:
+            if rec is not None:
+                tenancy.write_delete(p, self.ns, rec)
             p.delete(self._key(job_id))
             p.zrem(self._all, job_id)
             for s in ACTIVE_STATES + TERMINAL_STATES:
@@ -148,12 +172,29 @@ class Records:
             p.zrem(self._ends, job_id)
             p.execute()
 
-    def list(self, status: str | None, offset: int, limit: int) -> tuple[list[JobRecord], int]:
-        index = self._by_status(status) if status else self._all
+    def list(self, status: str | None, offset: int, limit: int, tenant: str | None = None,
+             all_tenants: bool = True) -> tuple[list[JobRecord], int]:
+        """Newest first; one tenant's jobs only unless `all_tenants`."""
+        if all_tenants:
+            index = self._by_status(status) if status else self._all
+        else:
+            index = tenancy.index(self.ns, tenant, status)
         total = self.conn.zcard(index)
         ids = self.conn.zrevrange(index, offset, offset + limit - 1)
         raws = self.conn.mget([self._key(i.decode()) for i in ids]) if ids else []
-        return [JobRecord.model_validate_json(r) for r in raws if r], total
+        return [rec for rec in map(_readable, raws) if rec is not None], total
+
+    def count_by_state(self) -> dict[str, int]:
+        with self.conn.pipeline(transaction=False) as p:
+            for s in ACTIVE_STATES + TERMINAL_STATES:
+                p.zcard(self._by_status(s))
+            return dict(zip(ACTIVE_STATES + TERMINAL_STATES, p.execute()))
+
+    def count_active(self, tenant: str | None) -> int:
+        return tenancy.count_active(self.conn, self.ns, tenant)
+
+    def stored_bytes(self, tenant: str | None) -> int:
+        return tenancy.stored_bytes(self.conn, self.ns, tenant)
 
     def active_ids(self) -> list[str]:
         return [i.decode() for s in ACTIVE_STATES for i in self.conn.zrange(self._by_status(s), 0, -1)]

@@ -15,10 +15,11 @@ from fastapi.responses import RedirectResponse
 
 import handsplice
 from api_schema.constraints import Constraints
-from api_schema.jobs import ErrorBody
+from api_schema.jobs import Problem
 from api_schema.options import SpliceOptions
 from api_schema.webhooks import Notify
-from service import api, errors, ui, webhooks_api
+from service import api, auth, errors, ui, webhooks_api
+from service.middleware import RequestContext
 from service.cleanup import run_cleanup
 from service.settings import Settings, get_settings
 from lifecycle.storage import make_store
@@ -28,8 +29,11 @@ log = logging.getLogger("handsplice.api")
 DESCRIPTION = """Splice separately captured finger motion onto full-body motion capture.
 
 POST a body clip and a hand clip to `/v1/jobs`, poll `/v1/jobs/{id}` until `succeeded`, then download
-`/v1/jobs/{id}/result` (the body clip with fingers), `/alignment` and `/report`. Every error answer has a
-stable `code` and a `message` that names the part of the request at fault."""
+`/v1/jobs/{id}/result` (the body clip with fingers), `/alignment` and `/report`.
+
+Every error answer is an RFC 9457 problem (`application/problem+json`) with a stable `code`, a
+`message` (= `detail`) naming the part of the request at fault, and a `request_id`. Once the server's
+keys file holds a key, `/v1` and `/metrics` need `Authorization: Bearer KEY` (`handsplice keys add`)."""
 
 
 async def _cleanup_loop(ctx: api.Ctx) -> None:
@@ -39,6 +43,19 @@ async def _cleanup_loop(ctx: api.Ctx) -> None:
         except Exception:
             log.exception("cleanup failed; retrying in %s s", ctx.settings.cleanup_interval_s)
         await asyncio.sleep(ctx.settings.cleanup_interval_s)
+
+
+def _problems_everywhere(schema: dict) -> None:
+    """Every 4xx/5xx of every operation is a Problem in application/problem+json; FastAPI's own 422
+    (HTTPValidationError) is replaced, since errors.install answers validation errors as problems."""
+    problem = {errors.PROBLEM_JSON: {"schema": {"$ref": "#/components/schemas/Problem"}}}
+    for path in schema.get("paths", {}).values():
+        for op in path.values():
+            for status, resp in op.get("responses", {}).items():
+                if status[0] in "45":
+                    resp["content"] = problem
+    for name in ("HTTPValidationError", "ValidationError"):
+        schema["components"]["schemas"].pop(name, None)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -60,10 +77,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             conn.close()
 
     app = FastAPI(title="handsplice", version=handsplice.__version__, description=DESCRIPTION, lifespan=lifespan)
+    app.state.keyring = auth.keyring_for(settings)
     errors.install(app)
+    app.add_middleware(RequestContext)
     app.include_router(api.v1)
-    app.include_router(webhooks_api.router, prefix="/v1", dependencies=[Depends(api.authorize)],
-                       responses={401: {"model": ErrorBody}})
+    app.include_router(webhooks_api.router, prefix="/v1", dependencies=[Depends(auth.principal)],
+                       responses=auth.V1_ERRORS)
     app.include_router(api.probes)
     ui.mount(app)
 
@@ -75,10 +94,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if app.openapi_schema is None:
             schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
             components = schema.setdefault("components", {}).setdefault("schemas", {})
-            for model in (Constraints, SpliceOptions, Notify):  # the JSON parts of the multipart upload
+            for model in (Constraints, SpliceOptions, Notify, Problem):  # the JSON parts of the upload; errors
                 js = model.model_json_schema(ref_template="#/components/schemas/{model}")
                 components.update(js.pop("$defs", {}))
                 components[model.__name__] = js
+            _problems_everywhere(schema)
             app.openapi_schema = schema
         return app.openapi_schema
 

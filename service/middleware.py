@@ -11,7 +11,7 @@ import uuid
 
 from service import metrics
 from service.errors import ApiError, error_response
-from service.logs import request_id
+from lifecycle.logs import request_id
 
 log = logging.getLogger("handsplice.api")
 access = logging.getLogger("handsplice.access")

@@ -23,6 +23,7 @@ import uvicorn
 from redis.backoff import NoBackoff
 from redis.retry import Retry
 
+from lifecycle import logs
 from service.settings import get_settings
 
 log = logging.getLogger("handsplice.serve")
@@ -99,7 +100,7 @@ def serve(host: str = "127.0.0.1", port: int = 8000, workers: int = 2) -> int:
     from service.app import create_app
 
     settings = get_settings()
-    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logs.configure(settings.log_level)  # JSON lines
     settings.data_dir.mkdir(parents=True, exist_ok=True)
 
     stop_requested = []
@@ -126,6 +127,7 @@ def serve(host: str = "127.0.0.1", port: int = 8000, workers: int = 2) -> int:
             webhook_proc = subprocess.Popen([sys.executable, "-m", "worker", "--webhooks"], env=env,
                                             start_new_session=True, preexec_fn=_die_with_parent)
         server = _Server(uvicorn.Config(create_app(settings), host=host, port=port, log_level=settings.log_level,
+                                        log_config=None, access_log=False,
                                         timeout_graceful_shutdown=5))
         server.banner = (f"handsplice listening on http://{host}:{port} (docs: http://{host}:{port}/docs)\n"
                          f"  redis: {where}\n  workers: {workers}"

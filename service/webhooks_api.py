@@ -6,10 +6,10 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 from pydantic import ValidationError
 
-from api_schema.jobs import ErrorBody
 from api_schema.webhooks import DeliveryList, Notify
 from lifecycle import webhooks
-from service.errors import ApiError, pydantic_details, summarize
+from service.auth import P
+from service.errors import ApiError, pydantic_details, responses, summarize
 
 router = APIRouter()
 
@@ -32,13 +32,13 @@ def notify_part(value) -> dict | None:
 
 
 @router.get("/jobs/{job_id}/deliveries", response_model=DeliveryList, summary="Webhook deliveries of a job",
-            responses={404: {"model": ErrorBody}})
-def get_deliveries(job_id: str, request: Request) -> DeliveryList:
+            responses=responses("job_not_found"))
+def get_deliveries(job_id: str, request: Request, who: P) -> DeliveryList:
     """Every announcement of the job's end: its `webhook-id`, state, and each attempt with the
     address connected to, the receiver's status code and the start of its answer."""
     c = request.app.state.ctx
-    rec = c.records.get(job_id)
-    if rec is None:
+    rec = c.records.get(job_id) if len(job_id) <= 64 else None
+    if rec is None or not who.may_see(rec.tenant):  # another tenant's job does not exist for this one
         raise ApiError(404, "job_not_found", f"no job {job_id!r} (never existed, deleted, or past retention)")
     return DeliveryList(job_id=job_id, notify=Notify.model_validate(rec.notify) if rec.notify else None,
                         deliveries=webhooks.deliveries(c.conn, c.settings, job_id))

@@ -206,7 +206,7 @@ def test_queued_job_results_are_409_then_cancel_then_delete(idle, mocap_dir):
     assert job["result_filename"] == "body_cmu_19_09_conversation_explain_gestures_walk_spliced.bvh"
     for link in ("result", "alignment", "report"):
         body = assert_error(idle.get(job["links"][link]), 409, "job_not_succeeded")
-        assert body["status"] == "queued"
+        assert body["job_status"] == "queued" and body["status"] == 409
     blobs = idle.settings.data_dir / "blobs" / job["id"]
     assert blobs.is_dir()
 
@@ -214,7 +214,7 @@ def test_queued_job_results_are_409_then_cancel_then_delete(idle, mocap_dir):
     assert r.status_code == 200 and r.json()["status"] == "canceled"
     assert not blobs.exists()
     assert idle.get(job["links"]["self"]).json()["status"] == "canceled"
-    assert assert_error(idle.get(job["links"]["result"]), 409, "job_not_succeeded")["status"] == "canceled"
+    assert assert_error(idle.get(job["links"]["result"]), 409, "job_not_succeeded")["job_status"] == "canceled"
     from rq.job import Job as RQJob
 
     assert RQJob.fetch(job["id"], connection=idle.app.state.ctx.conn).get_status() == "canceled"

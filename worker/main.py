@@ -17,6 +17,7 @@ import time
 import redis
 from rq import Worker
 
+from lifecycle import logs
 from lifecycle.settings import get_settings
 
 
@@ -105,7 +106,7 @@ def run(n: int = 1, burst: bool = False, webhooks: bool = False) -> int:
     """Run n workers on REDIS_URL until stopped (or, with burst, until the queue is empty). With
     `webhooks`, they deliver webhooks (their own queue) instead of splicing: no numba to warm."""
     settings = get_settings()
-    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logs.configure(settings.log_level)  # JSON lines
     if not settings.redis_url:
         print("handsplice worker: REDIS_URL is not set. Point it at the Redis the API uses, "
               "e.g. REDIS_URL=redis://host:6379/0 (`handsplice serve` starts its own workers).", file=sys.stderr)
