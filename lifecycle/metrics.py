@@ -26,10 +26,11 @@ def write_change(p: Pipeline, ns: str, old, new) -> None:
     if old.status == "running" and new.status == "queued":
         p.hincrby(_key(ns, "counters"), "retries", 1)
     elif new.status == "failed":
-        p.hincrby(_key(ns, "failures"), (new.error.code if new.error else "unknown")[:64], 1)
+        error = new.error if isinstance(new.error, dict) else new.error.model_dump() if new.error else {}
+        p.hincrby(_key(ns, "failures"), str(error.get("code") or "unknown")[:64], 1)
     elif new.status == "succeeded":
         for stage, seconds in (new.timings or {}).items():
-            stage = str(stage)[:32]
+            stage, seconds = str(stage)[:32], float(seconds)
             p.hincrbyfloat(_key(ns, "stage_sum"), stage, float(seconds))
             for b in STAGE_BUCKETS:
                 if seconds <= b:

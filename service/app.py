@@ -52,7 +52,9 @@ def _problems_everywhere(schema: dict) -> None:
     for path in schema.get("paths", {}).values():
         for op in path.values():
             for status, resp in op.get("responses", {}).items():
-                if status[0] in "45":
+                schema_ref = str(resp.get("content", {}).get("application/json", {}).get("schema", {}).get("$ref", ""))
+                own_model = schema_ref and not schema_ref.endswith(("/Problem", "/HTTPValidationError"))
+                if status[0] in "45" and not own_model:  # /readyz's 503 is a Health, not a problem
                     resp["content"] = problem
     for name in ("HTTPValidationError", "ValidationError"):
         schema["components"]["schemas"].pop(name, None)
