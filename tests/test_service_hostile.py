@@ -6,7 +6,6 @@ answer is a success or a JSON problem with a `code`; none is a server error."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import socket
 import subprocess

@@ -6,7 +6,6 @@ for compilation. With -n N, N worker processes are forked from that warm parent.
 
 from __future__ import annotations
 
-import logging
 import multiprocessing as mp
 import os
 import signal
