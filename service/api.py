@@ -118,7 +118,9 @@ def _earlier(c: Ctx, idem: str | None) -> JobRecord | None:
 
 
 def _tenant_limits(c: Ctx, who: Principal, incoming_bytes: int = 0) -> None:
-    """Per-tenant quotas (the open service has one anonymous tenant, bounded the same way)."""
+    """Per-tenant quotas, for keyed tenants (the open service and the legacy token have no tenant)."""
+    if who.tenant is None:
+        return
     s = c.settings
     active = c.records.count_active(who.tenant)
     if active >= s.tenant_max_active:
