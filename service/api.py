@@ -17,7 +17,7 @@ from rq import Worker
 from api_schema.constraints import Constraints
 from api_schema.jobs import Health, Job, JobList, JobListLinks, JobState, Report, ReportPlot
 from api_schema.options import SpliceOptions
-from handsplice.errors import ConstraintError, HandspliceError, OptionsError
+from handsplice.errors import ConstraintError, HandspliceError, LimitExceeded, OptionsError
 from lifecycle import jobs
 from lifecycle.records import JobRecord
 from lifecycle.storage import iter_blob, local_file
@@ -95,9 +95,14 @@ def _bad_input(e: HandspliceError, labels: dict[str, str]) -> ApiError:
     for path, (label, name) in labels.items():
         if path in text:
             text, part = text.replace(path, label), part or name
+    if isinstance(e, LimitExceeded):  # where: "body clip", "hand clip" or "alignment" (both clips)
+        for label, name in labels.values():
+            if e.where == f"{name} clip":
+                text, part = text.replace(e.where, label, 1), name
+        return ApiError(422, e.code, text, part=part, limit=e.env)
     if part is None:
         part = "constraints" if isinstance(e, ConstraintError) else "options" if isinstance(e, OptionsError) else None
-    return ApiError(422, e.code, text, part=part, limit=getattr(e, "env", None))  # LimitExceeded names its env var
+    return ApiError(422, e.code, text, part=part)
 
 
 class _Duplicate(Exception):
@@ -133,15 +138,6 @@ def _tenant_limits(c: Ctx, who: Principal, incoming_bytes: int = 0) -> None:
         raise ApiError(429, "tenant_storage_limit", f"the tenant's retained jobs would hold {stored / 2**20:.1f} MB, "
                        f"more than HANDSPLICE_TENANT_MAX_STORED_MB={s.tenant_max_stored_mb:g}; delete finished jobs "
                        "or wait for retention", limit="HANDSPLICE_TENANT_MAX_STORED_MB", headers={"Retry-After": "600"})
-
-
-def _check_limits(bp, hp, options) -> None:
-    """The core's work estimate, from headers and row counts only: cheap and bounded."""
-    try:
-        from handsplice.limits import check_files
-    except ImportError:  # TODO(tenants): remove once handsplice/limits.py is on main
-        return
-    check_files(bp, hp, options)
 
 
 def _claim(c: Ctx, idem: str, job_id: str) -> None:
@@ -181,6 +177,7 @@ def _reuse_inputs(c: Ctx, job_id: str, upload, who: Principal) -> JobRecord | No
 
 def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metadata, idem: str | None,
                        who: Principal, parent: JobRecord | None = None, notify: dict | None = None) -> JobRecord:
+    from handsplice.limits import check_files
     from handsplice.pipeline import check_inputs
 
     body_key, hand_key = jobs.BODY_KEY.format(id=job_id), jobs.HAND_KEY.format(id=job_id)
@@ -189,7 +186,7 @@ def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metada
     with local_file(c.store, body_key) as bp, local_file(c.store, hand_key) as hp:
         labels = {str(bp): (f"body '{body.filename}'", "body"), str(hp): (f"hand '{hand.filename}'", "hand")}
         try:
-            _check_limits(bp, hp, options)
+            check_files(bp, hp, options)  # the core's work estimate: headers and row counts only, bounded
             check_inputs(bp, hp, constraints, options)
         except HandspliceError as e:
             raise _bad_input(e, labels)

@@ -143,7 +143,6 @@ def test_unknown_paths_and_bad_queries_are_problems(api):
 
 def test_a_header_with_no_motion_line_is_refused_cheaply(api):
     """Megabytes of joints and no MOTION: refused as bad input, in bounded time (see bench/)."""
-    pytest.importorskip("handsplice.limits", reason="the core's limits (handsplice/limits.py) are not on this branch")
     joints = "".join(f"JOINT j{i}\n{{\nOFFSET 0 0 0\nCHANNELS 3 Zrotation Xrotation Yrotation\n" for i in range(60000))
     junk = ("HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation "
             "Yrotation\n" + joints).encode()
@@ -156,7 +155,6 @@ def test_a_header_with_no_motion_line_is_refused_cheaply(api):
 
 
 def test_frame_time_of_an_hour_is_refused_at_submission(api):
-    pytest.importorskip("handsplice.limits", reason="the core's limits (handsplice/limits.py) are not on this branch")
     text = api.body.decode()
     head, _, motion = text.partition("MOTION")
     lines = motion.strip().splitlines()
