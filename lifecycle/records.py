@@ -11,16 +11,11 @@ import time
 from datetime import datetime, timezone
 from typing import Any, Callable
 
-import logging
-
 import redis
 from pydantic import BaseModel, Field
 
 from api_schema.jobs import ACTIVE_STATES, TERMINAL_STATES, InputFile, JobError, JobState
 from lifecycle import metrics, tenancy
-
-
-log = logging.getLogger("handsplice.records")
 
 log = logging.getLogger("handsplice.records")
 

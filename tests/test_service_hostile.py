@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from conftest import REPO, free_port, service_env, stop, wait_until
 from service.app import create_app
-from service.auth import add_key
+from service.keys import add_key
 from service.settings import Settings
 
 BODY = "body_cmu_19_09_conversation_explain_gestures_walk.bvh"
