@@ -16,6 +16,7 @@ from pydantic import ValidationError
 
 from api_schema.constraints import Constraints
 from api_schema.options import SpliceOptions
+from handsplice.align.confidence import low_confidence_stretches
 from handsplice.align.constraints import check_feasible, knots
 from handsplice.align.features import arm_track
 from handsplice.align.two_pass import Alignment, Settings, TimeConstraints, align
@@ -251,8 +252,13 @@ def _nullable(values: np.ndarray, digits: int = 4) -> list:
 
 
 def alignment_document(body, hand, sides, hand_times, warps, opts, cons, timings) -> dict:
-    """The alignment as JSON: hand frame (and times) for every body frame, plus the pass costs."""
+    """The alignment as JSON: hand frame (and times) for every body frame, how far to trust each
+    (`confidence`, and the `low_confidence` stretches worth a look), plus the pass costs."""
     first = hand_times[sides[0]]
+    # one warp: its confidence; one per side: the lower of the two at each frame
+    confidence = np.fmin.reduce([w.confidence for w in warps.values()]) if len(warps) > 1 else \
+        next(iter(warps.values())).confidence
+    confidence = np.round(confidence, 3)  # as written, so the flagged stretches match the numbers
     doc = {
         "body": {"name": body.name, "frames": body.n_frames, "fps": body.fps},
         "hand": {"name": hand.name, "frames": hand.n_frames, "fps": hand.fps},
@@ -260,6 +266,8 @@ def alignment_document(body, hand, sides, hand_times, warps, opts, cons, timings
         "hand_frame_for_body_frame": _nullable(first * hand.fps),
         "body_frame_time": [round(k / body.fps, 6) for k in range(body.n_frames)],
         "hand_frame_time": _nullable(first, 6),
+        "confidence": _nullable(confidence, 3),
+        "low_confidence": low_confidence_stretches(confidence, body.fps),
         "warps": {},
         "options": opts.model_dump(exclude_none=True),
         "constraints": cons.model_dump(exclude_none=True),
@@ -275,6 +283,7 @@ def alignment_document(body, hand, sides, hand_times, warps, opts, cons, timings
         }
         if key != "both":
             entry["hand_frame_for_body_frame"] = _nullable(hand_times[key] * hand.fps)
+            entry["confidence"] = _nullable(w.confidence, 3)
         doc["warps"][key] = entry
     doc["pass_costs"] = {"pass1": sum(w.pass1.distance for w in warps.values()),
                          "pass2": sum(w.pass2.distance for w in warps.values())}

@@ -229,3 +229,26 @@ def test_joint_map_names_joints_the_guess_cannot(pairs):
     result = splice_motions(pair.body, hand, options={"endpoints": "open", "joint_map": joint_map})
     err = pair.motion_time_error(_frames(result))
     assert np.nanmedian(err) < 0.016
+
+
+def test_confidence_is_per_body_frame_and_flags_where_the_error_is(pairs, aligned):
+    """`confidence`: one value in [0, 1] per body frame (null where unmatched); `low_confidence`:
+    [first, last] stretches below 0.5. Over the three pairs, frames the aligner trusts least have
+    larger errors than those it trusts most."""
+    low_err, high_err = [], []
+    for case, result in aligned.items():
+        doc = result.alignment
+        conf = np.array([np.nan if v is None else v for v in doc["confidence"]], float)
+        frames = _frames(result)
+        assert len(conf) == doc["body"]["frames"]
+        assert np.array_equal(np.isnan(conf), np.isnan(frames))
+        assert np.nanmin(conf) >= 0 and np.nanmax(conf) <= 1
+        for first, last in doc["low_confidence"]:
+            assert 0 <= first <= last < len(conf) and np.all(conf[first:last + 1] < 0.5)
+        err = pairs[case].motion_time_error(frames)
+        ok = ~np.isnan(err)
+        order = np.argsort(conf[ok])
+        tenth = max(1, len(order) // 10)
+        low_err.append(err[ok][order[:tenth]])
+        high_err.append(err[ok][order[-tenth:]])
+    assert np.median(np.concatenate(low_err)) > 1.5 * np.median(np.concatenate(high_err))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 
 from handsplice.align.settings import Settings
 from handsplice.align.warp import MIN_SLOPE, Bound, confident_fit, path_to_columns
@@ -76,8 +77,9 @@ def fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None =
     DTW path, and exactly within every bound; `fb`, `fh` are soft-sign features on this grid,
     which say where the clips move. Where the matches are weak the warp follows `prior` (the
     previous pass) if given, else the tempo of the confident matches. Returns the warp and each
-    row's confidence (mean 1 over the rows)."""
+    row's sub-sample match (for match_confidence)."""
     columns = subsample(fb, fh, path_to_columns(path, n_rows))
+    matched = columns
     confidence = sharpness(fb, fh, columns, rate)
     if not confidence.any():  # a clip that never moves: no match is better determined than another
         confidence = np.ones_like(confidence)
@@ -89,7 +91,7 @@ def fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None =
         columns = (confidence * columns + weight * prior) / (confidence + weight)
         fit = confident_fit(columns, confidence + weight, stiffness, None, 0.0, s.robust_iterations, scale,
                             bounds, min_slope)
-        return fit, confidence
+        return fit, matched
     rows = np.arange(n_rows, dtype=float)
     w = confidence / confidence.sum()
     r_mean, c_mean = w @ rows, w @ columns
@@ -97,4 +99,32 @@ def fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None =
     tempo_prior = s.tempo_weight * (rate / 60.0) ** 2 / (1.0 + 20.0 * confidence)  # only where matches are weak
     fit = confident_fit(columns, confidence, stiffness, tempo, tempo_prior, s.robust_iterations, scale,
                         bounds, min_slope)
-    return fit, confidence
+    return fit, matched
+
+
+CONFIDENCE_SCATTER_S = 0.012  # matches this far from the warp, on average, give confidence 0.5
+CONFIDENCE_WINDOW_S = 0.1  # the average is Gaussian over this many seconds of body time
+LOW_CONFIDENCE = 0.5  # below it for LOW_CONFIDENCE_MIN_S or more, a stretch is flagged
+LOW_CONFIDENCE_MIN_S = 0.1
+
+
+def match_confidence(matched: np.ndarray, warp: np.ndarray, rate: float, body_rows: np.ndarray) -> np.ndarray:
+    """How much to trust the warp at each body frame, in [0, 1]: 1 / (1 + (r / 12 ms)^2), where r
+    is how far the DTW's own matches lie from the fitted warp around that frame (hand-clip time,
+    Gaussian mean over 0.1 s). Where the matches line up along the warp the data pinned it down;
+    where they scatter (a still pose, a gesture the two takes perform differently, an ambiguous
+    repeat) the warp is the smoother's interpolation and may be off (bench/accuracy.py measures
+    the error by decile of this number)."""
+    scatter = gaussian_filter1d(np.abs(matched - warp) / rate, CONFIDENCE_WINDOW_S * rate, mode="nearest")
+    r = np.interp(body_rows, np.arange(len(warp)), scatter)
+    return 1.0 / (1.0 + (r / CONFIDENCE_SCATTER_S) ** 2)
+
+
+def low_confidence_stretches(confidence: np.ndarray, fps: float) -> list[list[int]]:
+    """[first, last] body frames of the stretches below LOW_CONFIDENCE lasting at least
+    LOW_CONFIDENCE_MIN_S (NaN, unmatched, frames are not flagged: nothing was matched there)."""
+    low = np.nan_to_num(confidence, nan=1.0) < LOW_CONFIDENCE
+    edges = np.diff(np.concatenate([[0], low.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    keep = (stops - starts + 1) >= max(1, int(round(LOW_CONFIDENCE_MIN_S * fps)))
+    return [[int(a), int(b)] for a, b in zip(starts[keep], stops[keep])]

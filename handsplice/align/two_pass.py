@@ -17,7 +17,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from handsplice.align import band as bands
-from handsplice.align.confidence import fit_warp
+from handsplice.align.confidence import fit_warp, match_confidence
 from handsplice.align.constraints import Knot, check_feasible, fit_bounds, knots, slope_floor
 from handsplice.align.dtw import band_cost, dtw_cost
 from handsplice.align.features import ArmTrack, rotated
@@ -47,7 +47,7 @@ class PassResult:
 class Alignment:
     hand_time_for_body_frame: np.ndarray  # (n_body,) seconds into the hand clip; NaN where unmatched
     unmatched: np.ndarray  # (n_body,) bool: body frames an open end leaves without a hand moment
-    determination: np.ndarray  # (n_body,) how well each body frame's match is determined (mean 1)
+    confidence: np.ndarray  # (n_body,) trust in the warp at each body frame, [0, 1]; NaN where unmatched
     capture_rotation: Rotation  # hand capture frame -> body torso frame
     pass1: PassResult
     pass2: PassResult
@@ -148,16 +148,19 @@ def _two_passes(body, hand, n_body, n_hand, ks: list[Knot], c: TimeConstraints, 
     r2 = dtw_cost(cost, lo2, hi2, m2, open_begin=s.open_ends, open_end=s.open_ends)
     pass2 = PassResult(rate2, r2.distance, r2.path, lo2, hi2, n2, m2)
 
-    columns, determination = fit_warp(fb, fh, r2.path, n2, rate2, s, prior=fine_cols,
+    columns, matched = fit_warp(fb, fh, r2.path, n2, rate2, s, prior=fine_cols,
                                       bounds=fit_bounds(ks, rate2, n2, body_fps, n_body),
                                       min_slope=slope_floor(ks, rate2, n2))
     _check_honoured(columns, ks, rate2, n2, body_fps, n_body)
     hand_time, unmatched = _to_body_frames(columns, r2.path, n2, m2, rate2, n_body, body_fps, s)
     hand_time = np.clip(hand_time, 0.0, (n_hand - 1) / hand[0].fps)
     body_rows = np.arange(n_body) / body_fps * rate2
+    confidence = _pinned_down(match_confidence(matched, columns, rate2, body_rows), ks, body_fps)
     hand_time[_unconstrained(unmatched, ks, body_fps)] = np.nan
-    return Alignment(hand_time, unmatched, np.interp(body_rows, np.arange(n2), determination), rotation,
-                     pass1, pass2, [t.side for t in body])
+    if s.open_ends:
+        hand_time[_held_at_clip_ends(hand_time, (n_hand - 1) / hand[0].fps)] = np.nan
+    confidence[np.isnan(hand_time)] = np.nan
+    return Alignment(hand_time, unmatched, confidence, rotation, pass1, pass2, [t.side for t in body])
 
 
 def _palms_matched(body: list[ArmTrack], hand: list[ArmTrack], cols: np.ndarray) -> list[ArmTrack]:
@@ -230,6 +233,30 @@ def _check_honoured(columns, ks: list[Knot], rate, n_rows, body_fps, n_body) -> 
             raise ConstraintError("cannot be honoured together with the constraints near it (the warp is "
                                   "given per body frame, linear between frames): move it or give it a tolerance",
                                   where=knot.label)
+
+
+def _pinned_down(confidence: np.ndarray, ks: list[Knot], body_fps: float, reach_s: float = 0.1) -> np.ndarray:
+    """Confidence is full at an exact user pin (the user said so) and fades back over `reach_s`."""
+    frames = np.arange(len(confidence)) / body_fps
+    out = confidence.copy()
+    for k in ks:
+        if k.user and k.hand_hi - k.hand_lo < 1e-9:
+            out = np.maximum(out, np.exp(-np.abs(frames - k.body_t) / reach_s))
+    return out
+
+
+def _held_at_clip_ends(hand_time: np.ndarray, hand_end: float) -> np.ndarray:
+    """Body frames the warp holds at the hand clip's first frame before its last such frame, or
+    at its last frame after the first such: moments the hand take does not reach (a constraint
+    pinned a later body frame to the hand's first frame, say)."""
+    out = np.zeros(len(hand_time), bool)
+    start = np.flatnonzero(hand_time <= 1e-9)
+    end = np.flatnonzero(hand_time >= hand_end - 1e-9)
+    if len(start) > 1:
+        out[start[:-1]] = True
+    if len(end) > 1:
+        out[end[1:]] = True
+    return out
 
 
 def _unconstrained(unmatched: np.ndarray, ks: list[Knot], body_fps: float) -> np.ndarray:
