@@ -98,17 +98,50 @@ def summarize(err_s: np.ndarray) -> tuple[float, float, float]:
     return float(np.median(e)), float(np.percentile(e, 95)), float(e.max())
 
 
+def _frames(result) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in result.alignment["hand_frame_for_body_frame"]], float)
+
+
+def constraint_case(pair, free_frames: np.ndarray) -> tuple:
+    """Two pins, one on the true match (30% into the take), one 8 hand frames off it (65%, an
+    accent): error away from the accent (outside +-0.5 s) with and without the pins, and the
+    largest miss of a pin (hand frames)."""
+    nb, truth = pair.body.n_frames, pair.true_hand_frame
+    agree, accent = int(0.3 * nb), int(0.65 * nb)
+    pins = [{"body_frame": agree, "hand_frame": int(round(truth[agree]))},
+            {"body_frame": accent, "hand_frame": int(round(truth[accent])) + 8}]
+    pinned = _frames(splice_motions(pair.body, pair.hand, {"pairs": pins}, options={"endpoints": "open"}))
+    far = np.abs(np.arange(nb) - accent) > 0.5 * pair.body.fps
+    free_err, pinned_err = pair.motion_time_error(free_frames)[far], pair.motion_time_error(pinned)[far]
+    miss = max(abs(pinned[p["body_frame"]] - p["hand_frame"]) for p in pins)
+    return summarize(free_err), summarize(pinned_err), miss
+
+
+def confidence_table(confidence: np.ndarray, err_s: np.ndarray) -> list[str]:
+    """Error by decile of the alignment's own confidence, pooled over the cases."""
+    ok = ~np.isnan(confidence) & ~np.isnan(err_s)
+    c, e = confidence[ok], err_s[ok] * 1000
+    order = np.argsort(c, kind="stable")
+    lines = [f"{'decile':>6s} {'confidence':>13s} {'median ms':>9s} {'p95 ms':>8s} {'max ms':>8s}"]
+    for k, part in enumerate(np.array_split(order, 10)):
+        lines.append(f"{k + 1:6d} {c[part].min():6.3f}-{c[part].max():5.3f} {np.median(e[part]):9.1f} "
+                     f"{np.percentile(e[part], 95):8.1f} {e[part].max():8.1f}")
+    return lines
+
+
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--clips", default=",".join(SOURCES))
     parser.add_argument("--easy", action="store_true", help="mild distortions instead of hard ones")
+    parser.add_argument("--no-constraints", action="store_true", help="skip the constraint table")
     args = parser.parse_args()
     if not MOCAP.is_dir():
         print(f"no mocap data at {MOCAP}", file=sys.stderr)
         return 2
     frame_ms = 1000 / BODY_FPS
     rows, failures = [], 0
+    constraint_rows, all_conf, all_err = [], [], []
     names = ["handsplice", "pass1_only", "dtw_velocity", "dtw_positions", "uniform_scale"]
     print(f"{'case':28s} {'method':14s} {'median ms':>9s} {'p95 ms':>8s} {'max ms':>8s} "
           f"{'med fr':>6s} {'p95 fr':>6s} {'finger° med':>11s} {'p95':>6s} {'time s':>6s}")
@@ -119,6 +152,8 @@ def main() -> int:
             result = splice_motions(pair.body, pair.hand, options={"endpoints": "open"})
             elapsed = time.perf_counter() - started
             hand_t = np.array([np.nan if v is None else v for v in result.alignment["hand_frame_time"]])
+            all_conf.append(np.array([np.nan if v is None else v for v in result.alignment["confidence"]], float))
+            all_err.append(pair.motion_time_error(hand_t * pair.hand.fps))
             finger = finger_error_deg(pair, result.motion)
             case = f"{clip}/s{seed}"
             methods = {"handsplice": hand_t, **baselines(pair, result)}
@@ -137,6 +172,8 @@ def main() -> int:
             beats = all(stats["handsplice"][1] < stats[n][1] for n in names[1:])
             failures += not (ok and beats)
             rows.append((case, stats, ok, beats))
+            if not args.no_constraints:
+                constraint_rows.append((case, *constraint_case(pair, hand_t * pair.hand.fps)))
             print(f"{'':28s} -> target {'met' if ok else 'MISSED'}; better than every baseline (p95): "
                   f"{'yes' if beats else 'NO'}  settings {pair.settings}")
             sys.stdout.flush()
@@ -146,6 +183,21 @@ def main() -> int:
         p95s = [r[1][name][1] for r in rows]
         meds = [r[1][name][0] for r in rows]
         print(f"  {name:14s} mean of medians {np.nanmean(meds):7.1f} ms, mean of p95 {np.nanmean(p95s):7.1f} ms")
+    maxes = [r[1]["handsplice"][2] for r in rows]
+    print(f"  handsplice     frames over {TARGET_MAX_MS:.0f} ms: in {sum(m > TARGET_MAX_MS for m in maxes)} of {len(rows)} "
+          f"cases; worst {max(maxes):.1f} ms")
+    if constraint_rows:
+        print("\nConstraints: a pin on the true match (30% in) and one 8 hand frames off it (65% in); error away "
+              "from the offset pin (outside +-0.5 s), without and with the pins, and the largest pin miss")
+        print(f"{'case':28s} {'median ms':>9s} {'pinned':>7s} {'p95 ms':>8s} {'pinned':>7s} {'pin miss (hand fr)':>19s}")
+        for case, free, pinned, miss in constraint_rows:
+            print(f"{case:28s} {free[0]:9.1f} {pinned[0]:7.1f} {free[1]:8.1f} {pinned[1]:7.1f} {miss:19.2g}")
+        print(f"{'mean':28s} {np.mean([r[1][0] for r in constraint_rows]):9.1f} "
+              f"{np.mean([r[2][0] for r in constraint_rows]):7.1f} {np.mean([r[1][1] for r in constraint_rows]):8.1f} "
+              f"{np.mean([r[2][1] for r in constraint_rows]):7.1f}")
+    print("\nError by decile of the alignment's confidence (all cases pooled)")
+    for line in confidence_table(np.concatenate(all_conf), np.concatenate(all_err)):
+        print(line)
     return 0
 
 
