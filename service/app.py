@@ -71,6 +71,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await run_in_threadpool(importlib.import_module, "handsplice.pipeline")  # not on the first POST
         conn = redis.Redis.from_url(settings.redis_url, health_check_interval=30)
         app.state.ctx = api.Ctx(settings, conn, make_store(settings))
+        if not app.state.keyring.enabled:
+            log.warning("no API keys (%s) and no HANDSPLICE_API_TOKEN: /v1 is open to anyone who can reach this "
+                        "port; add one with `handsplice keys add TENANT`", app.state.keyring.path)
         task = asyncio.create_task(_cleanup_loop(app.state.ctx))
         try:
             yield
