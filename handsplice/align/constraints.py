@@ -110,7 +110,7 @@ def slope_floor(ks: list[Knot], rate: float, n_rows: int) -> np.ndarray:
     for a, b in zip(ks, ks[1:]):
         r0, r1 = a.body_t * rate, b.body_t * rate
         if (b.hand_hi - a.hand_lo) * rate < MIN_SLOPE * (r1 - r0 + 2) + 1e-9:
-            floor[max(int(math.floor(r0)) - 1, 0):int(math.ceil(r1)) + 1] = 0.0
+            floor[max(int(math.floor(r0 + 1e-9)), 0):int(math.ceil(r1 - 1e-9))] = 0.0
     return floor
 
 

@@ -158,7 +158,7 @@ def _two_passes(body, hand, n_body, n_hand, ks: list[Knot], c: TimeConstraints, 
     confidence = _pinned_down(match_confidence(matched, columns, rate2, body_rows), ks, body_fps)
     hand_time[_unconstrained(unmatched, ks, body_fps)] = np.nan
     if s.open_ends:
-        hand_time[_held_at_clip_ends(hand_time, (n_hand - 1) / hand[0].fps)] = np.nan
+        hand_time[_held_at_clip_ends(hand_time, (n_hand - 1) / hand[0].fps, ks, body_fps)] = np.nan
     confidence[np.isnan(hand_time)] = np.nan
     return Alignment(hand_time, unmatched, confidence, rotation, pass1, pass2, [t.side for t in body])
 
@@ -245,17 +245,20 @@ def _pinned_down(confidence: np.ndarray, ks: list[Knot], body_fps: float, reach_
     return out
 
 
-def _held_at_clip_ends(hand_time: np.ndarray, hand_end: float) -> np.ndarray:
+def _held_at_clip_ends(hand_time: np.ndarray, hand_end: float, ks: list[Knot], body_fps: float) -> np.ndarray:
     """Body frames the warp holds at the hand clip's first frame before its last such frame, or
     at its last frame after the first such: moments the hand take does not reach (a constraint
     pinned a later body frame to the hand's first frame, say)."""
     out = np.zeros(len(hand_time), bool)
-    start = np.flatnonzero(hand_time <= 1e-9)
-    end = np.flatnonzero(hand_time >= hand_end - 1e-9)
+    start = np.flatnonzero(hand_time <= 1e-6)
+    end = np.flatnonzero(hand_time >= hand_end - 1e-6)
     if len(start) > 1:
         out[start[:-1]] = True
     if len(end) > 1:
         out[end[1:]] = True
+    user = [k.body_t * body_fps for k in ks if k.user]  # frames a constraint speaks for stay
+    frames = np.arange(len(hand_time))
+    out &= (frames < min(user, default=np.inf) - 1e-6) | (frames > max(user, default=-np.inf) + 1e-6)
     return out
 
 

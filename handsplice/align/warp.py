@@ -147,9 +147,25 @@ class _BoundedSolver:
         pinned = self.lo >= self.hi
         if not pinned.any():
             x = solveh_banded(normal, rhs, lower=False, check_finite=False)
-            if self._feasible(x):
-                return x
+        else:  # the pins alone, as equalities: usually the answer already
+            x = self._with_equalities(normal, rhs, 0.0, self.reading[pinned], self.lo[pinned])
+        if x is not None and self._feasible(x):
+            return x
         return self._programme(normal, rhs)
+
+    def _with_equalities(self, normal, rhs, ridge, C, d) -> np.ndarray | None:
+        """The fit with C x = d exactly (a sparse KKT system: banded plus a few rows)."""
+        n = self.n
+        P = diags([normal[2] + ridge, normal[1, 1:], normal[0, 2:]], [0, 1, 2], shape=(n, n), format="csc")
+        P = P + triu(P, 1).T
+        K = bmat([[P, C.T], [C, None]], format="csc")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", MatrixRankWarning)
+            try:
+                x = spsolve(K, np.concatenate([rhs, d]))[:n]
+            except (RuntimeError, ValueError):
+                return None
+        return x if np.all(np.isfinite(x)) else None
 
     def _programme(self, normal, rhs) -> np.ndarray:
         n = self.n
@@ -186,22 +202,13 @@ class _BoundedSolver:
         target = np.where(np.abs(v - self.lo) <= np.abs(v - self.hi), self.lo, self.hi)
         flat = np.flatnonzero(np.diff(x) < self.slope + 1e-6)
         n = self.n
-        P = diags([normal[2] + ridge, normal[1, 1:], normal[0, 2:]], [0, 1, 2], shape=(n, n), format="csc")
-        P = P + triu(P, 1).T
         step = diags([-np.ones(n - 1), np.ones(n - 1)], [0, 1], shape=(n - 1, n), format="csr")[flat]
         C = vstack([self.reading[touching], step], format="csc")
-        d = np.concatenate([target[touching], self.slope[flat]])
         if C.shape[0] == 0:
             return x
-        K = bmat([[P, C.T], [C, None]], format="csc")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", MatrixRankWarning)
-            try:
-                exact = spsolve(K, np.concatenate([rhs, d]))[:n]
-            except (RuntimeError, ValueError):
-                return x
-        # a degenerate set of touched limits (e.g. pins and slope floors saying the same thing):
-        # the programme's answer, within its 1e-10 tolerance, stands
-        if not np.all(np.isfinite(exact)) or not self._feasible(exact, 1e-6):
+        exact = self._with_equalities(normal, rhs, ridge, C, np.concatenate([target[touching], self.slope[flat]]))
+        # a degenerate set of touched limits (pins and slope floors saying the same thing): the
+        # programme's answer, within its 1e-10 tolerance, stands
+        if exact is None or not self._feasible(exact, 1e-6):
             return x
         return exact
