@@ -1,8 +1,11 @@
 """Job records in Redis: the service's view of a job, shared by API and workers.
 
-RQ runs the job; this record is what the API reports (status, timings, metadata), because RQ's own
-job expires on its schedule and knows nothing of our states. Live stage/progress are in the RQ
-job's meta. Sorted sets index records for listing (newest first, per status) and for retention."""
+The record is the truth about a job; RQ only delivers attempts to workers. Each attempt has a
+token (`attempt`): a worker may start the job only with the token of the current attempt, and
+its result counts only if that token still holds when it commits (see lifecycle/attempts.py).
+Every change is one optimistic transaction (WATCH/MULTI) through `atomically`. Live stage and
+progress sit beside the record, written best-effort. Sorted sets index records for listing
+(newest first, per status) and for retention."""
 
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ from typing import Any, Callable
 
 import redis
 from pydantic import BaseModel, Field
+from redis.client import Pipeline
 
 from api_schema.jobs import ACTIVE_STATES, TERMINAL_STATES, InputFile, JobError, JobState
 from lifecycle import metrics, tenancy
@@ -44,18 +48,34 @@ class JobRecord(BaseModel):
     costs: Any = None
     parent_job: str | None = None  # the job this one was resubmitted from (POST from_job)
     notify: dict[str, Any] | None = None  # webhook: {"url", "events"} (lifecycle/webhooks.py)
-    tenant: str | None = None  # who created it (service/auth.py); None: the open service
+    attempt: str | None = None  # token of the current attempt (queued or running)
+    queued_at: datetime | None = None  # when the current attempt was queued
+    worker: str | None = None  # RQ worker name running the current attempt
+    crashes: int = 0  # attempts that ended by a killed process or a lost worker
+    output: str | None = None  # blob prefix of the published outputs (None: '<id>/output', older records)
 
 
-def _readable(raw: bytes | None) -> JobRecord | None:
-    """One unreadable record (an older or broken one) must not break a listing for everyone."""
-    if not raw:
-        return None
-    try:
-        return JobRecord.model_validate_json(raw)
-    except ValueError as e:
-        log.error("skipping an unreadable job record: %s", str(e)[:300])
-        return None
+def atomically(conn: redis.Redis, keys: tuple[str, ...], plan: Callable[[Pipeline], Any]) -> Any:
+    """One optimistic transaction. `plan(pipe)` reads through `pipe` (the `keys` are watched; with no
+    keys it must not read) and
+    returns None (nothing to do) or `(result, write)`; `write(pipe)` queues the writes, which
+    commit only if no watched key changed meanwhile; otherwise the plan runs again."""
+    with conn.pipeline() as p:
+        while True:
+            try:
+                if keys:
+                    p.watch(*keys)  # from here the pipeline reads at once
+                planned = plan(p)
+                if planned is None:
+                    p.reset()
+                    return None
+                result, write = planned
+                p.multi()
+                write(p)
+                p.execute()
+                return result
+            except redis.WatchError:
+                continue
 
 
 class Records:
@@ -80,56 +100,79 @@ class Records:
     def _ends(self) -> str:
         return f"{self.ns}:ends"
 
+    def key(self, job_id: str) -> str:
+        return self._key(job_id)
+
+    def progress_key(self, job_id: str) -> str:
+        return f"{self.ns}:progress:{job_id}"
+
     def create(self, rec: JobRecord) -> None:
-        score = rec.created_at.timestamp()
         with self.conn.pipeline() as p:
-            p.set(self._key(rec.id), rec.model_dump_json())
-            p.zadd(self._all, {rec.id: score})
-            p.zadd(self._by_status(rec.status), {rec.id: score})
-            tenancy.write_new(p, self.ns, rec)
+            self.write_new(p, rec)
             p.execute()
+
+    def write_new(self, p: Pipeline, rec: JobRecord) -> None:
+        """Queue the commands that store a new record (inside the caller's transaction)."""
+        score = rec.created_at.timestamp()
+        p.set(self._key(rec.id), rec.model_dump_json())
+        p.zadd(self._all, {rec.id: score})
+        p.zadd(self._by_status(rec.status), {rec.id: score})
+        tenancy.write_new(p, self.ns, rec)
+
+    def write(self, p: Pipeline, old: JobRecord, new: JobRecord) -> None:
+        """Queue the commands that replace `old` by `new` (inside the caller's transaction)."""
+        p.set(self._key(new.id), new.model_dump_json())
+        if new.status != old.status:
+            score = new.created_at.timestamp()
+            p.zrem(self._by_status(old.status), new.id)
+            p.zadd(self._by_status(new.status), {new.id: score})
+        if new.status in TERMINAL_STATES and new.finished_at:
+            p.zadd(self._ends, {new.id: new.finished_at.timestamp()})
+            p.delete(self.progress_key(new.id))
+        tenancy.write_change(p, self.ns, old, new)
+        metrics.write_change(p, self.ns, old, new)
 
     def get(self, job_id: str) -> JobRecord | None:
         raw = self.conn.get(self._key(job_id))
         return JobRecord.model_validate_json(raw) if raw else None
 
-    def update(self, job_id: str, change: Callable[[JobRecord], JobRecord | None]) -> JobRecord | None:
-        """Apply `change` atomically (optimistic WATCH). `change` returns None to leave the record
-        as it is; the result is the new record, or None when unchanged or absent."""
-        key = self._key(job_id)
-        with self.conn.pipeline() as p:
-            while True:
-                try:
-                    p.watch(key)
-                    raw = p.get(key)
-                    if not raw:
-                        return None
-                    old = JobRecord.model_validate_json(raw)
-                    new = change(old.model_copy(deep=True))
-                    if new is None:
-                        return None
-                    p.multi()
-                    p.set(key, new.model_dump_json())
-                    if new.status != old.status:
-                        score = new.created_at.timestamp()
-                        p.zrem(self._by_status(old.status), job_id)
-                        p.zadd(self._by_status(new.status), {job_id: score})
-                    if new.status in TERMINAL_STATES and new.finished_at:
-                        p.zadd(self._ends, {job_id: new.finished_at.timestamp()})
-                    tenancy.write_change(p, self.ns, old, new)
-                    metrics.write_change(p, self.ns, old, new)
-                    p.execute()
-                    if self.on_end and new.status in TERMINAL_STATES and old.status not in TERMINAL_STATES:
-                        self._ended(new)
-                    return new
-                except redis.WatchError:
-                    continue
+    def read(self, p: Pipeline, job_id: str) -> JobRecord | None:
+        """The record, read through a (watching) pipeline."""
+        raw = p.get(self._key(job_id))
+        return JobRecord.model_validate_json(raw) if raw else None
 
-    def _ended(self, rec: JobRecord) -> None:
-        try:
-            self.on_end(rec)
-        except Exception:  # the transition stands; a lost announcement must not undo it
-            log.exception("job %s: the end-of-job hook failed", rec.id)
+    def update(self, job_id: str, change: Callable[[JobRecord], JobRecord | None],
+               then: Callable[[Pipeline, JobRecord, JobRecord], None] | None = None) -> JobRecord | None:
+        """Apply `change` atomically. `change` returns None to leave the record as it is; `then`
+        queues more writes in the same transaction. The result is the new record, or None when
+        unchanged or absent."""
+        def plan(p: Pipeline):
+            old = self.read(p, job_id)
+            new = change(old.model_copy(deep=True)) if old else None
+            if new is None:
+                return None
+
+            def write(p: Pipeline) -> None:
+                self.write(p, old, new)
+                if then:
+                    then(p, old, new)
+
+            return (old, new), write
+
+        done = atomically(self.conn, (self._key(job_id),), plan)
+        if done is None:
+            return None
+        self.committed(*done)
+        return done[1]
+
+    def committed(self, old: JobRecord, new: JobRecord) -> None:
+        """Call after a transaction that replaced `old` by `new` committed: runs the end hook once
+        per job, when it reached a terminal state."""
+        if self.on_end and new.status in TERMINAL_STATES and old.status not in TERMINAL_STATES:
+            try:
+                self.on_end(new)
+            except Exception:  # the transition stands; a lost announcement must not undo it
+                log.exception("job %s: the end-of-job hook failed", new.id)
 
     def transition(self, job_id: str, to: JobState, allowed_from: tuple[str, ...], **fields) -> JobRecord | None:
         """Move to `to` only from one of `allowed_from` (a canceled job stays canceled)."""
@@ -146,26 +189,38 @@ class Records:
 
         return self.update(job_id, change)
 
-    def start(self, job_id: str) -> JobRecord | None:
-        def change(rec: JobRecord) -> JobRecord | None:
-            if rec.status not in ACTIVE_STATES:
-                return None
-            rec.status, rec.attempts, rec.started_at = "running", rec.attempts + 1, now()
-            return rec
-
-        return self.update(job_id, change)
-
     def delete(self, job_id: str) -> None:
         rec = self.get(job_id)
         with self.conn.pipeline() as p:
-            if rec is not None:
-                tenancy.write_delete(p, self.ns, rec)
-            p.delete(self._key(job_id))
-            p.zrem(self._all, job_id)
-            for s in ACTIVE_STATES + TERMINAL_STATES:
-                p.zrem(self._by_status(s), job_id)
-            p.zrem(self._ends, job_id)
+            self.write_delete(p, job_id, rec)
             p.execute()
+
+    def write_delete(self, p: Pipeline, job_id: str, rec: JobRecord | None) -> None:
+        if rec is not None:
+            tenancy.write_delete(p, self.ns, rec)
+        p.delete(self._key(job_id), self.progress_key(job_id))
+        p.zrem(self._all, job_id)
+        for s in ACTIVE_STATES + TERMINAL_STATES:
+            p.zrem(self._by_status(s), job_id)
+        p.zrem(self._ends, job_id)
+
+    def save_progress(self, job_id: str, token: str, stage: str, fraction: float, conn: redis.Redis | None = None) -> None:
+        """Best-effort live progress of attempt `token` (the caller ignores Redis errors)."""
+        key = self.progress_key(job_id)
+        with (conn or self.conn).pipeline(transaction=False) as p:
+            p.hset(key, mapping={"attempt": token, "stage": stage, "progress": round(float(fraction), 4)})
+            p.expire(key, self.retention_s)
+            p.execute()
+
+    def progress(self, rec: JobRecord) -> tuple[str | None, float | None]:
+        """Stage and progress the current attempt last wrote (None, None if it wrote nothing)."""
+        got = {k.decode(): v.decode() for k, v in self.conn.hgetall(self.progress_key(rec.id)).items()}
+        if not got or got.get("attempt") != rec.attempt:
+            return None, None
+        return got.get("stage"), float(got["progress"]) if got.get("progress") else None
+
+    def ids_in(self, status: str) -> list[str]:
+        return [i.decode() for i in self.conn.zrange(self._by_status(status), 0, -1)]
 
     def list(self, status: str | None, offset: int, limit: int, tenant: str | None = None,
              all_tenants: bool = True) -> tuple[list[JobRecord], int]:

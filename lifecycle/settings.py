@@ -22,7 +22,26 @@ class LifecycleSettings(BaseSettings):
     job_timeout_s: int = Field(1800, gt=0, description="A job running longer than this is stopped and fails with `timeout`.")
     retries: int = Field(3, ge=0, description="Retries of a job that failed for a transient reason (never for bad input).")
     retry_backoff_s: list[int] = Field([10, 60, 300], description="Wait before retry 1, 2, 3… (JSON list; the last repeats).")
+    lost_after_s: float = Field(60.0, ge=3, description="An attempt whose worker stopped beating this long ago is re-queued (or failed).")
+    job_max_memory_mb: int = Field(4096, gt=0, description="Memory one attempt may take on top of the worker's own; beyond it the job fails with `limit_exceeded`.")
+    shutdown_grace_s: float = Field(10.0, ge=0, description="On a stop signal, how long a worker lets its running job go on; then the job is stopped and re-queued at once.")
     log_level: str = Field("info", description="Log level of API and workers.")
+
+    @property
+    def lease_s(self) -> float:
+        """An attempt's lease lasts this long unless renewed; leaves time for the monitor's pass."""
+        return self.lost_after_s * 0.75
+
+    @property
+    def beat_s(self) -> int:
+        """How often a worker renews the lease of its attempt and checks the job's timeout (so a
+        job is stopped at most this late)."""
+        return max(1, int(min(10, self.lease_s / 3, self.job_timeout_s / 2)))
+
+    @property
+    def monitor_s(self) -> float:
+        """How often the API looks for lost attempts."""
+        return self.lost_after_s * 0.25
 
     @field_validator("data_dir")
     @classmethod

@@ -105,21 +105,10 @@ def _bad_input(e: HandspliceError, labels: dict[str, str]) -> ApiError:
     return ApiError(422, e.code, text, part=part)
 
 
-class _Duplicate(Exception):
-    def __init__(self, rec: JobRecord):
-        self.rec = rec
-
-
 def _idempotency(c: Ctx, key: str | None, who: Principal) -> str | None:
     """Keys are per tenant: B reusing A's key makes B's own job."""
     scoped = f"{who.tenant or ''}\n{key}"
     return f"{c.settings.queue}:idem:{hashlib.sha256(scoped.encode()).hexdigest()}" if key else None
-
-
-def _earlier(c: Ctx, idem: str | None) -> JobRecord | None:
-    """The job an earlier request with the same Idempotency-Key created, if it is still known."""
-    job_id = c.conn.get(idem) if idem else None
-    return c.records.get(job_id.decode()) if job_id else None
 
 
 def _tenant_limits(c: Ctx, who: Principal, incoming_bytes: int = 0) -> None:
@@ -138,16 +127,6 @@ def _tenant_limits(c: Ctx, who: Principal, incoming_bytes: int = 0) -> None:
         raise ApiError(429, "tenant_storage_limit", f"the tenant's retained jobs would hold {stored / 2**20:.1f} MB, "
                        f"more than HANDSPLICE_TENANT_MAX_STORED_MB={s.tenant_max_stored_mb:g}; delete finished jobs "
                        "or wait for retention", limit="HANDSPLICE_TENANT_MAX_STORED_MB", headers={"Retry-After": "600"})
-
-
-def _claim(c: Ctx, idem: str, job_id: str) -> None:
-    ttl = c.settings.retention_s + c.settings.job_timeout_s * (c.settings.retries + 1)
-    if c.conn.set(idem, job_id, nx=True, ex=ttl):
-        return
-    other = _earlier(c, idem)
-    if other is not None:
-        raise _Duplicate(other)  # a concurrent twin got there first
-    c.conn.set(idem, job_id, ex=ttl)  # the earlier job is gone: this one takes the key
 
 
 def _reuse_inputs(c: Ctx, job_id: str, upload, who: Principal) -> JobRecord | None:
@@ -190,13 +169,10 @@ def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metada
             check_inputs(bp, hp, constraints, options)
         except HandspliceError as e:
             raise _bad_input(e, labels)
-    if idem:
-        _claim(c, idem, job_id)
     rec = JobRecord(id=job_id, body=body, hand=hand, result_filename=result_filename(body.filename),
                     metadata=metadata, options=options, constraints=constraints,
                     parent_job=parent.id if parent else None, notify=notify, tenant=who.tenant)
-    jobs.enqueue(c.settings, c.conn, c.records, rec)
-    return rec
+    return jobs.enqueue(c.settings, c.conn, c.records, rec, idempotency_key=idem)
 
 
 MULTIPART_DOC = {
@@ -246,7 +222,7 @@ async def submit(request: Request, response: Response, c: C, who: P, idempotency
     """Checks at once what is cheap to check (sizes, BVH headers, joint roles, constraint ranges) and
     answers 4xx with a `code` and a `message` naming the part; otherwise queues the job."""
     idem = _idempotency(c, idempotency_key, who)
-    rec = await run_in_threadpool(_earlier, c, idem)
+    rec = await run_in_threadpool(jobs.earlier, c.records, idem)
     if rec is None:
         await run_in_threadpool(_tenant_limits, c, who)  # before reading 400 MB we would refuse anyway
         job_id = uuid.uuid4().hex
@@ -265,7 +241,7 @@ async def submit(request: Request, response: Response, c: C, who: P, idempotency
                                                                             "notify_invalid", json_parts.DOCUMENT))
             rec = await run_in_threadpool(_check_and_enqueue, c, job_id, upload, constraints, options, metadata, idem,
                                           who, parent, notify)
-        except _Duplicate as d:
+        except jobs.Duplicate as d:
             await run_in_threadpool(c.store.delete, job_id)
             rec, response.status_code = d.rec, 200
         except OSError as e:  # the blob store, while checking
@@ -315,12 +291,12 @@ def delete_job(job_id: str, c: C, who: P):
     """Queued or running: the job is canceled (a running one is stopped), its files are deleted, and
     the answer is the job, now `canceled` (its record stays until retention ends). Already finished:
     files and record are deleted, 204."""
-    rec = _get(c, job_id, who)
-    canceled = jobs.cancel(c.settings, c.conn, c.records, c.store, job_id) if rec.status in ("queued", "running") else None
-    if canceled is not None:
-        return present(c, canceled)
-    jobs.purge(c.conn, c.records, c.store, job_id)
-    return Response(status_code=204)
+    _get(c, job_id, who)
+    outcome = jobs.cancel_or_delete(c.settings, c.conn, c.records, c.store, job_id)
+    if outcome is None:  # deleted meanwhile
+        _get(c, job_id, who)
+    what, rec = outcome
+    return present(c, rec) if what == "canceled" else Response(status_code=204)
 
 
 def _finished(c: Ctx, job_id: str, who: Principal) -> JobRecord:
@@ -352,7 +328,7 @@ FILE = {"description": "The file.", "content": {"application/octet-stream": {}}}
         summary="Download the spliced BVH")
 def get_result(job_id: str, c: C, who: P):
     rec = _finished(c, job_id, who)
-    return _download(c, jobs.RESULT_KEY.format(id=job_id), "application/octet-stream", rec.result_filename, job_id)
+    return _download(c, jobs.result_key(rec), "application/octet-stream", rec.result_filename, job_id)
 
 
 @v1.get("/jobs/{job_id}/inputs/{part}", responses={**responses("job_not_found", "inputs_missing"), 200: FILE}, response_class=StreamingResponse,
@@ -370,7 +346,7 @@ def get_input(job_id: str, part: Literal["body", "hand"], c: C, who: P):
 def get_alignment(job_id: str, c: C, who: P):
     rec = _finished(c, job_id, who)
     name = rec.result_filename.removesuffix("_spliced.bvh") + "_alignment.json"
-    return _download(c, jobs.ALIGNMENT_KEY.format(id=job_id), "application/json", name, job_id)
+    return _download(c, jobs.alignment_key(rec), "application/json", name, job_id)
 
 
 @v1.get("/jobs/{job_id}/report", response_model=Report, responses=RESULT_ERRORS, summary="Costs, timings and plot links")
@@ -387,7 +363,7 @@ def get_plot(job_id: str, name: str, c: C, who: P):
     rec = _finished(c, job_id, who)
     if name not in rec.report_files:
         raise ApiError(404, "plot_not_found", f"job {job_id} has no plot {name!r}; it has {', '.join(rec.report_files)}")
-    return _download(c, jobs.REPORT_KEY.format(id=job_id, name=name), "image/png", None, job_id)
+    return _download(c, jobs.report_key(rec, name), "image/png", None, job_id)
 
 
 # ---------------------------------------------------------------- probes

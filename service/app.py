@@ -18,11 +18,12 @@ from api_schema.constraints import Constraints
 from api_schema.jobs import Problem
 from api_schema.options import SpliceOptions
 from api_schema.webhooks import Notify
+from lifecycle.monitor import find_lost
+from lifecycle.storage import make_store
 from service import api, auth, errors, ui, webhooks_api
 from service.middleware import RequestContext
 from service.cleanup import run_cleanup
 from service.settings import Settings, get_settings
-from lifecycle.storage import make_store
 
 log = logging.getLogger("handsplice.api")
 
@@ -34,6 +35,15 @@ POST a body clip and a hand clip to `/v1/jobs`, poll `/v1/jobs/{id}` until `succ
 Every error answer is an RFC 9457 problem (`application/problem+json`) with a stable `code`, a
 `message` (= `detail`) naming the part of the request at fault, and a `request_id`. Once the server's
 keys file holds a key, `/v1` and `/metrics` need `Authorization: Bearer KEY` (`handsplice keys add`)."""
+
+
+async def _monitor_loop(ctx: api.Ctx) -> None:
+    while True:
+        try:
+            await run_in_threadpool(find_lost, ctx.settings, ctx.records)
+        except Exception as e:  # Redis down: the next pass tries again
+            log.warning("lost-attempt monitor: %s; retrying in %.1f s", e, ctx.settings.monitor_s)
+        await asyncio.sleep(ctx.settings.monitor_s)
 
 
 async def _cleanup_loop(ctx: api.Ctx) -> None:
@@ -74,11 +84,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if not app.state.keyring.enabled:
             log.warning("no API keys (%s) and no HANDSPLICE_API_TOKEN: /v1 is open to anyone who can reach this "
                         "port; add one with `handsplice keys add TENANT`", app.state.keyring.path)
-        task = asyncio.create_task(_cleanup_loop(app.state.ctx))
+        tasks = [asyncio.create_task(_cleanup_loop(app.state.ctx)), asyncio.create_task(_monitor_loop(app.state.ctx))]
         try:
             yield
         finally:
-            task.cancel()
+            for task in tasks:
+                task.cancel()
             conn.close()
 
     app = FastAPI(title="handsplice", version=handsplice.__version__, description=DESCRIPTION, lifespan=lifespan)

@@ -16,7 +16,6 @@ class Settings(LifecycleSettings):
     max_field_kb: int = Field(1024, gt=0, description="Largest `constraints` or `options` part, in KB.")
     max_metadata_bytes: int = Field(4096, gt=0, description="Largest `metadata` JSON object, in bytes.")
     cleanup_interval_s: float = Field(300.0, gt=0, description="How often the API deletes what outlived the retention time.")
-    shutdown_grace_s: float = Field(10.0, ge=0, description="`handsplice serve` on Ctrl-C/SIGTERM: how long workers may finish their job before it is stopped.")
     api_token: str | None = Field(None, description="Legacy single token: if set, /v1 also accepts `Authorization: "
                                   "Bearer <token>` as an admin key (prefer `handsplice keys add`).")
     api_keys_file: Path | None = Field(None, description="API keys (SHA-256 only), managed with `handsplice keys`; "

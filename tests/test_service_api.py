@@ -217,7 +217,11 @@ def test_queued_job_results_are_409_then_cancel_then_delete(idle, mocap_dir):
     assert assert_error(idle.get(job["links"]["result"]), 409, "job_not_succeeded")["job_status"] == "canceled"
     from rq.job import Job as RQJob
 
-    assert RQJob.fetch(job["id"], connection=idle.app.state.ctx.conn).get_status() == "canceled"
+    from lifecycle.jobs import rq_id
+
+    ctx = idle.app.state.ctx
+    attempt = ctx.records.get(job["id"]).attempt
+    assert RQJob.fetch(rq_id(job["id"], attempt), connection=ctx.conn).get_status() == "canceled"
 
     assert idle.delete(job["links"]["self"]).status_code == 204  # a finished job: gone for good
     assert_error(idle.get(job["links"]["self"]), 404, "job_not_found")

@@ -8,10 +8,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+import redis
 from rq.job import Job as RQJob
 
 from conftest import wait_until
 from handsplice.motion.bvh import read_bvh
+from lifecycle.jobs import records_for, rq_id
 
 BODY = "body_cmu_19_09_conversation_explain_gestures_walk.bvh"  # 233 frames at 120 fps
 HAND = "hand_leap_jaanga_gesture-typing.bvh"  # right hand, Leap Motion, 318 rows
@@ -127,11 +129,10 @@ def test_cancel_running_job_stops_it_and_deletes_files(service, mocap_dir):
         wait_until(lambda: c.get(job["links"]["self"]).json()["status"] == "running", 60, "the job to start", 0.02)
         r = c.delete(job["links"]["self"])
         assert r.status_code == 200 and r.json()["status"] == "canceled", r.text
-        conn = service.settings()
-        import redis
-
-        rconn = redis.Redis.from_url(conn.redis_url)
-        wait_until(lambda: RQJob.fetch(job["id"], connection=rconn).get_status() == "stopped", 20, "RQ to stop the horse")
+        settings = service.settings()
+        rconn = redis.Redis.from_url(settings.redis_url)
+        delivery = rq_id(job["id"], records_for(settings, rconn).get(job["id"]).attempt)
+        wait_until(lambda: RQJob.fetch(delivery, connection=rconn).get_status() == "stopped", 20, "RQ to stop the horse")
         time.sleep(0.5)
         assert c.get(job["links"]["self"]).json()["status"] == "canceled"
         assert not (service.data_dir / "blobs" / job["id"]).exists()
@@ -146,17 +147,16 @@ def test_unknown_plot_is_404_and_lost_result_is_410(service, mocap_dir):
         assert job["status"] == "succeeded"
         r = c.get(f"{job['links']['report']}/nope.png")
         assert r.status_code == 404 and r.json()["code"] == "plot_not_found"
-        (service.data_dir / "blobs" / job["id"] / "output" / "result.bvh").unlink()  # storage lost it
+        outputs = list((service.data_dir / "blobs" / job["id"] / "output").glob("*/result.bvh"))
+        assert len(outputs) == 1  # the one attempt's, published
+        outputs[0].unlink()  # storage lost it
         r = c.get(job["links"]["result"])
         assert r.status_code == 410 and r.json()["code"] == "result_missing"
 
 
 def test_retention_cleanup_deletes_files_and_record(service, mocap_dir):
-    import redis
-
-    from service.cleanup import run_cleanup
-    from lifecycle.jobs import records_for
     from lifecycle.storage import make_store
+    from service.cleanup import run_cleanup
 
     settings = service.settings()
     conn = redis.Redis.from_url(settings.redis_url)
@@ -164,6 +164,8 @@ def test_retention_cleanup_deletes_files_and_record(service, mocap_dir):
     with service.client() as c:
         job, _ = wait_done(c, submit(c, mocap_dir, options=OPTIONS))
         assert job["status"] == "succeeded"
+        delivery = rq_id(job["id"], records.get(job["id"]).attempt)
+        assert RQJob.exists(delivery, connection=conn)
         orphan = service.data_dir / "blobs" / ("f" * 32)
         store.put(f"{orphan.name}/input/body.bvh", b"an upload whose record was never made")
         assert run_cleanup(conn, records, store)["expired"] == 0  # not yet
@@ -174,4 +176,4 @@ def test_retention_cleanup_deletes_files_and_record(service, mocap_dir):
         assert c.get(job["links"]["self"]).status_code == 404
         assert c.get(job["links"]["result"]).status_code == 404
     assert not (service.data_dir / "blobs" / job["id"]).exists() and not orphan.exists()
-    assert not RQJob.exists(job["id"], connection=conn)
+    assert not RQJob.exists(delivery, connection=conn)

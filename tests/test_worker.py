@@ -3,6 +3,7 @@ transient errors are retried with backoff and then fail with a code; a timeout f
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import uuid
@@ -37,7 +38,10 @@ def put_job(settings: Settings, body: Path | None, hand: Path | None, options: d
 
 
 def burst(settings: Settings, tmp_path: Path, timeout: float = 120) -> str:
-    env = service_env(settings.redis_url, settings.data_dir, settings.queue)
+    # The retry policy and the timeout are the worker's (the same environment as the API's).
+    env = service_env(settings.redis_url, settings.data_dir, settings.queue, retries=settings.retries,
+                      retry_backoff_s=json.dumps(settings.retry_backoff_s), job_timeout_s=settings.job_timeout_s,
+                      job_max_memory_mb=settings.job_max_memory_mb)
     out = subprocess.run([sys.executable, "-m", "worker", "--burst"], env=env, cwd=REPO, capture_output=True,
                          text=True, timeout=timeout)
     assert out.returncode == 0, out.stdout + out.stderr
@@ -72,6 +76,8 @@ def test_timeout_fails_at_once(redis_url, tmp_path, mocap_dir):
     assert rec.status == "failed" and rec.error.code == "timeout", log
     assert rec.attempts == 1, "a timeout must not be retried"
     assert "1 s" in rec.error.message
+    # Stopped at the limit (the alignment itself takes several seconds), not 60 s later.
+    assert (rec.finished_at - rec.started_at).total_seconds() < 3.5, log
 
 
 def test_worker_without_redis_url_says_what_to_do(tmp_path):

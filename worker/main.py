@@ -6,18 +6,27 @@ for compilation. With -n N, N worker processes are forked from that warm parent.
 
 from __future__ import annotations
 
+import ctypes
+import logging
 import multiprocessing as mp
 import os
+import resource
 import signal
 import socket
 import sys
 import time
 
+import psutil
 import redis
 from rq import Worker
+from rq.utils import now
 
-from lifecycle import logs
-from lifecycle.settings import get_settings
+from api_schema.jobs import JobError
+from lifecycle import attempts, logs
+from lifecycle.jobs import records_for
+from lifecycle.settings import LifecycleSettings, get_settings
+
+PR_SET_PDEATHSIG = 1
 
 
 def connect(url: str) -> redis.Redis:
@@ -52,7 +61,125 @@ def _warm_matplotlib() -> None:
     plt.close(fig)
 
 
+def _die_with(parent_pid: int) -> None:
+    """In the work horse: be killed when the worker parent dies (Linux), so a horse never runs
+    on unsupervised, holding a lease nobody renews, while the job is re-queued elsewhere."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except OSError:
+        return
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+def _limit_memory(limit_mb: int) -> None:
+    """In the work horse: the address space may grow by `limit_mb` over what the warm parent
+    mapped; beyond it allocations fail with MemoryError (the job fails with `limit_exceeded`)."""
+    extra = limit_mb * 1024 * 1024
+    limit = psutil.Process().memory_info().vms + extra
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    if hard != resource.RLIM_INFINITY:
+        limit = min(limit, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+
+
+def _attempt(job) -> tuple[str, str | None]:
+    """(job id, attempt token) of an RQ delivery (see lifecycle.jobs.push_attempt)."""
+    args = list(job.args or ())
+    return (args + [None, None])[0], (args + [None, None])[1]
+
+
 class HandspliceWorker(Worker):
+    """RQ's worker, with the job's lifecycle held by the parent while the horse works: it renews
+    the attempt's lease every `beat_s`, kills the horse at the job's timeout (numba code never
+    sees RQ's alarm), and reports a horse that died (crash), was killed at the timeout, or was
+    stopped by a shutdown, to the attempt state machine. A Redis outage never kills the worker."""
+
+    def __init__(self, *args, settings: LifecycleSettings, holds_attempts: bool = True, **kwargs):
+        super().__init__(*args, job_monitoring_interval=settings.beat_s, **kwargs)
+        self.settings, self.holds_attempts = settings, holds_attempts  # False: plain RQ (webhook deliveries)
+        self.records = records_for(settings, self.connection)
+        self._ending: str | None = None  # why we killed the current horse: "timeout" | "interrupted"
+        self._job = None  # the delivery being executed
+
+    def main_work_horse(self, job, queue):
+        _die_with(os.getppid())
+        if self.holds_attempts:
+            _limit_memory(self.settings.job_max_memory_mb)
+        super().main_work_horse(job, queue)
+
+    def execute_job(self, job, queue):
+        self._ending, self._job = None, job
+        try:
+            super().execute_job(job, queue)
+        except (redis.ConnectionError, redis.TimeoutError) as e:
+            # RQ's bookkeeping after the horse ended; the attempt's own state is in the record.
+            self.log.error("Worker %s: redis unavailable after job %s: %s", self.name, job.id, e)
+        finally:
+            self._ending, self._job = None, None
+
+    def maintain_heartbeats(self, job, execution):
+        try:
+            super().maintain_heartbeats(job, execution)
+        except redis.RedisError as e:
+            self.log.warning("Worker %s: heartbeat not saved (%s)", self.name, e)
+        if not self.holds_attempts:
+            return
+        job_id, token = _attempt(job)
+        if token:
+            try:
+                attempts.renew(self.settings, self.records, job_id, token)
+            except redis.RedisError as e:
+                self.log.warning("Worker %s: lease of job %s not renewed (%s)", self.name, job_id, e)
+        if self._ending:
+            return
+        running_s = (now() - job.started_at).total_seconds() if job.started_at else 0.0
+        if running_s > self.settings.job_timeout_s:
+            self._kill_horse_for("timeout", job)
+        elif self._stop_requested and self._shutdown_requested_date and \
+                (now() - self._shutdown_requested_date).total_seconds() > self.settings.shutdown_grace_s:
+            self._kill_horse_for("interrupted", job)
+
+    def _kill_horse_for(self, why: str, job) -> None:
+        self.log.warning("Worker %s: stopping job %s (%s)", self.name, job.id, why)
+        self._ending = why
+        self.kill_horse(signal.SIGKILL)
+
+    def handle_work_horse_killed(self, job, retpid, ret_val, rusage):
+        """The horse ended without reporting (killed by us, by the kernel, or crashed)."""
+        job_id, token = _attempt(job)
+        if not token or not self.holds_attempts:
+            return
+        s = self.settings
+        try:
+            if self._ending == "timeout":
+                rec = self.records.get(job_id)
+                stage = self.records.progress(rec)[0] if rec else None
+                attempts.patiently(lambda: attempts.finish(self.records, job_id, token, "failed", error=JobError(
+                    code="timeout", message=f"the job ran longer than its {s.job_timeout_s} s timeout (stage: {stage})")),
+                    s.lease_s)
+            elif self._ending == "interrupted":
+                attempts.patiently(lambda: attempts.end_attempt(s, self.records, job_id, token, "interrupted", "worker_lost",
+                                                                "the worker was stopped before the job ended"), s.lease_s)
+            else:
+                sig = f"signal {os.WTERMSIG(ret_val)}" if ret_val and os.WIFSIGNALED(ret_val) else f"wait status {ret_val}"
+                attempts.patiently(lambda: attempts.end_attempt(s, self.records, job_id, token, "crash", "worker_crashed",
+                                                                f"the process running the job died ({sig})"), s.lease_s)
+        except redis.RedisError as e:  # the lease lapses and the monitor takes over
+            self.log.error("Worker %s: could not record the end of job %s: %s", self.name, job_id, e)
+
+    def request_force_stop(self, signum, frame):
+        """Cold shutdown (a second stop signal): the running attempt is re-queued at once rather
+        than left for the monitor."""
+        job = self._job if self.horse_pid else None
+        try:
+            super().request_force_stop(signum, frame)
+        except SystemExit:
+            if job is not None:
+                self._ending = self._ending or "interrupted"
+                self.handle_work_horse_killed(job, None, None, None)
+            raise
+
     def subscribe(self):
         """As RQ's, with a 1 s pubsub poll instead of 60 s: once unsubscribed, redis-py's pubsub
         thread sleeps out that timeout and stop() joins it, so a worker told to stop right
@@ -72,12 +199,11 @@ class HandspliceWorker(Worker):
 
 def _work(burst: bool, webhooks: bool = False) -> bool:
     from lifecycle.webhooks import queue_name
-    from worker.tasks import on_horse_killed
 
     settings = get_settings()
     conn = connect(settings.redis_url)
     queue = queue_name(settings) if webhooks else settings.queue
-    w = HandspliceWorker([queue], connection=conn, work_horse_killed_handler=None if webhooks else on_horse_killed)
+    w = HandspliceWorker([queue], connection=conn, settings=settings, holds_attempts=not webhooks)
     return w.work(burst=burst, with_scheduler=True, logging_level=settings.log_level.upper())
 
 
