@@ -1,8 +1,10 @@
-# Redis (persisted) + API + workers on a shared volume + a webhook worker.
+# Redis (persisted, password-protected) + API + workers on a shared volume + a webhook worker.
+#   echo "REDIS_PASSWORD=$(openssl rand -hex 16)" > .env   # once
 #   docker-compose up -d --build --scale worker=4
 # The API listens on http://localhost:8000; workers scale freely (no ports, no fixed names).
 x-handsplice-env: &handsplice-env
-  REDIS_URL: redis://redis:6379/0
+  REDIS_URL: redis://:${REDIS_PASSWORD:?set REDIS_PASSWORD, e.g. in .env}@redis:6379/0
+  HANDSPLICE_LOST_AFTER_S: "60"  # a job whose worker vanished is re-queued within a minute
   HANDSPLICE_DATA_DIR: /data
   HANDSPLICE_RETENTION_S: "604800"
   HANDSPLICE_WEBHOOK_SECRET: ${HANDSPLICE_WEBHOOK_SECRET:-}  # whsec_<base64>; unset: `notify` is refused
@@ -11,11 +13,13 @@ x-handsplice-env: &handsplice-env
 services:
   redis:
     image: redis:7-alpine
-    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec", "--save", "300", "1"]
+    # Every write in the append-only file within a second: a crash loses at most the last second.
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec", "--save", "300", "1",
+              "--requirepass", "${REDIS_PASSWORD:?set REDIS_PASSWORD, e.g. in .env}"]
     volumes:
       - redis-data:/data
     healthcheck:
-      test: ["CMD", "redis-cli", "ping"]
+      test: ["CMD", "redis-cli", "--no-auth-warning", "-a", "${REDIS_PASSWORD}", "ping"]
       interval: 10s
       timeout: 3s
       retries: 5
@@ -45,7 +49,11 @@ services:
     build: .
     image: handsplice:latest
     command: ["handsplice", "worker"]
-    environment: *handsplice-env
+    environment:
+      <<: *handsplice-env
+      # On `docker stop`, the running job may go on this long; then it is stopped and re-queued at
+      # once (another worker resumes it), well before the SIGKILL at stop_grace_period.
+      HANDSPLICE_SHUTDOWN_GRACE_S: "45"
     volumes:
       - jobs-data:/data
     depends_on:
@@ -57,7 +65,7 @@ services:
       timeout: 10s
       start_period: 30s
       retries: 3
-    stop_grace_period: 60s  # a warm shutdown lets the running job finish
+    stop_grace_period: 60s
     restart: unless-stopped
 
   webhooks:  # webhook deliveries, from their own queue: a slow receiver never holds a splice worker

@@ -130,6 +130,28 @@ class LocalStore:
                 continue
             yield BlobInfo(p.relative_to(self.root).as_posix(), st.st_size, st.st_mtime)
 
+    def sweep(self, older_than_s: float) -> int:
+        """Remove what interrupted writes left (a killed process never reaches the writer's
+        cleanup): hidden temporary files older than `older_than_s`, then empty folders as old. Returns
+        the number of files removed. Local stores only (S3 aborts stale multipart uploads itself)."""
+        cutoff, removed = time.time() - older_than_s, 0
+        for d, dirs, names in os.walk(self.root, topdown=False):
+            for name in names:
+                p = Path(d) / name
+                try:
+                    if name.startswith(".") and name.endswith(".part") and p.stat().st_mtime < cutoff:
+                        p.unlink()
+                        removed += 1
+                except FileNotFoundError:
+                    pass
+            if Path(d) != self.root:
+                try:
+                    if Path(d).stat().st_mtime < cutoff:  # not one a writer just made
+                        Path(d).rmdir()  # only if empty
+                except OSError:
+                    pass
+        return removed
+
     def check(self) -> None:
         probe = self.root / f".probe-{os.getpid()}-{time.monotonic_ns()}"
         probe.write_bytes(b"ok")

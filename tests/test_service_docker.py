@@ -87,6 +87,15 @@ def test_compose_scales_workers_and_shares_storage():
 @pytest.mark.skipif(shutil.which("docker-compose") is None,
                     reason="docker-compose not installed (Debian: apt-get install docker-compose)")
 def test_docker_compose_accepts_the_file():
-    out = subprocess.run(["docker-compose", "-f", str(REPO / "docker-compose.yml"), "config", "-q"],
-                         capture_output=True, text=True, timeout=60)
+    import os
+
+    def config(**env):
+        clean = {k: v for k, v in os.environ.items() if k != "REDIS_PASSWORD"}
+        return subprocess.run(["docker-compose", "-f", str(REPO / "docker-compose.yml"), "config"],
+                              capture_output=True, text=True, timeout=60, env={**clean, **env}, cwd="/")
+
+    out = config(REDIS_PASSWORD="s3cret-for-the-test")
     assert out.returncode == 0, out.stderr
+    assert "redis://:s3cret-for-the-test@redis:6379/0" in out.stdout and "--requirepass" in out.stdout
+    refused = config()  # no password: compose refuses rather than start an open Redis
+    assert refused.returncode != 0 and "REDIS_PASSWORD" in refused.stderr

@@ -97,9 +97,18 @@ def run_splice(job_id: str, token: str) -> dict:
         return fail("timeout", f"the job ran longer than its {settings.job_timeout_s} s timeout")
     except Exception as e:  # transient (storage, Redis): the state machine decides on another attempt
         log.exception("job %s: attempt %s raised", job_id, token)
+        _discard(store, output_prefix(job_id, token))
         attempts.patiently(lambda: attempts.end_attempt(settings, records, job_id, token, "error", "internal_error",
                                                         f"{type(e).__name__}: {e}"), settings.lease_s)
         return {"status": "error"}
+
+
+def _discard(store: BlobStore, prefix: str) -> None:
+    """Delete an attempt's unpublished outputs (best-effort: the disk may be what failed)."""
+    try:
+        store.delete(prefix)
+    except OSError as e:
+        log.warning("could not delete %s: %s", prefix, e)
 
 
 def _splice(settings: LifecycleSettings, records: Records, store: BlobStore, rec: JobRecord, token: str, fail) -> dict:
@@ -137,7 +146,7 @@ def _splice(settings: LifecycleSettings, records: Records, store: BlobStore, rec
         records, job_id, token, "succeeded", output=prefix, timings=timings, report_files=sorted(plots),
         costs=_costs(result.alignment), error=None), settings.lease_s)
     if done is None:  # canceled, deleted or superseded while we worked: these outputs were never published
-        store.delete(prefix)
+        _discard(store, prefix)
         log.info("job %s: attempt %s no longer current at commit; outputs discarded", job_id, token)
         return {"skipped": True}
     return {"status": "succeeded"}
