@@ -129,8 +129,9 @@ def enqueue(settings: Settings, conn: redis.Redis, records: Records, rec: JobRec
     def plan(p: Pipeline):
         if idempotency_key:
             other = p.get(idempotency_key)
-            if other and p.exists(records.key(other.decode())):
-                raise Duplicate(records.get(other.decode()))
+            prior = records.read(p, other.decode()) if other else None
+            if prior is not None:  # a key whose job is gone is taken over by this one
+                raise Duplicate(prior)
 
         def write(p: Pipeline) -> None:
             records.write_new(p, rec)
@@ -185,7 +186,10 @@ def cancel_or_delete(settings: Settings, conn: redis.Redis, records: Records, st
         records.committed(old, rec)
         _stop_rq_job(conn, rq_id(job_id, rec.attempt))
     else:
+        from lifecycle.webhooks import forget
+
         _delete_rq_job(conn, rq_id(job_id, rec.attempt))
+        forget(conn, records.ns, job_id)
     store.delete(job_id)
     return what, rec
 

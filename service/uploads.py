@@ -7,7 +7,6 @@ flat for any size) and stops at the first byte over the limit."""
 from __future__ import annotations
 
 import asyncio
-import errno
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -169,11 +168,6 @@ async def receive(request: Request, store: BlobStore, keys: dict[str, str], sett
     except ClientDisconnect as e:
         _abort(parts, e)
         raise ApiError(400, "malformed_multipart", "the client went away before the upload ended")
-    except OSError as e:  # the blob store failed (full disk, lost mount): retry later, not bad input
-        _abort(parts, e)
-        full = e.errno in (errno.ENOSPC, errno.EDQUOT)
-        raise ApiError(507 if full else 503, "storage_full" if full else "storage_unavailable",
-                       f"the upload could not be stored ({e.strerror or e}); retry later", headers={"Retry-After": "60"})
     except Exception as e:  # python-multipart's MultipartParseError and friends
         _abort(parts, e)
         raise ApiError(400, "malformed_multipart", f"cannot parse the multipart body: {e}")

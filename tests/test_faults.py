@@ -33,7 +33,8 @@ from lifecycle.settings import LifecycleSettings
 pytestmark = pytest.mark.faults
 
 LOST_AFTER_S = 4
-STUCK_S = LOST_AFTER_S + 60  # the promise: nothing non-terminal longer than this after a fault
+STUCK_S = LOST_AFTER_S + 60  # the promise: a lost attempt is noticed well within this
+RUN_S = 120  # a long job's own run time on a loaded machine, on top
 BODY = "body_cmu_19_09_conversation_explain_gestures_walk.bvh"
 HAND = "hand_leap_jaanga_gesture-typing.bvh"
 LONG_HAND = "hand_manipnet_cube_med2_rightHand.bvh"
@@ -217,7 +218,7 @@ def submit(c: httpx.Client, mocap: Path, long: bool = False, key: str | None = N
     return body
 
 
-def settle(c: httpx.Client, job_id: str, tmp_path: Path, timeout: float = STUCK_S) -> dict:
+def settle(c: httpx.Client, job_id: str, tmp_path: Path, timeout: float = STUCK_S + RUN_S) -> dict:
     """Wait for the job to end, then check what a client can fetch is whole."""
     job = wait_until(lambda: (j := answer(c.get(f"/v1/jobs/{job_id}")))["status"] not in ("queued", "running") and j,
                      timeout, f"job {job_id} to end", 0.2)

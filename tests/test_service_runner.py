@@ -83,3 +83,27 @@ def test_ctrl_c_stops_everything_even_mid_job(tmp_path, mocap_dir):
     finally:
         proc.send_signal(signal.SIGINT)
     assert_all_gone(procs, proc)
+
+
+def test_embedded_redis_is_append_only_and_survives_a_kill(tmp_path):
+    """A job answered 202 is in the append-only file: killing the embedded Redis (no shutdown,
+    no snapshot) loses nothing older than a second."""
+    import os
+
+    from service.runner import EmbeddedRedis
+
+    dbfile = tmp_path / "redis" / "handsplice.rdb"
+    first = EmbeddedRedis(dbfile)
+    try:
+        conf = first.client.config_get("append*")
+        assert conf["appendonly"] == "yes" and conf["appendfsync"] == "everysec"
+        first.client.set("handsplice:job:x", "queued")
+        time.sleep(1.5)  # appendfsync everysec
+        os.kill(first.pid, signal.SIGKILL)
+    finally:
+        first.stop()
+    second = EmbeddedRedis(dbfile)
+    try:
+        assert second.client.get("handsplice:job:x") == b"queued"
+    finally:
+        second.stop()

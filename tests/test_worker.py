@@ -116,3 +116,19 @@ def test_idle_worker_stops_promptly_on_sigterm(redis_url, tmp_path, delay):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_memory_limit_fails_the_job_without_retry(redis_url, tmp_path, mocap_dir):
+    """HANDSPLICE_JOB_MAX_MEMORY_MB bounds one attempt: beyond it the job fails with a code that
+    names the variable, and is not retried (it would need the same memory again)."""
+    from test_service_e2e import long_body
+
+    body = tmp_path / "long_body.bvh"
+    body.write_bytes(long_body(mocap_dir))
+    settings = settings_for(redis_url, tmp_path, retries=2, retry_backoff_s=[0], job_max_memory_mb=16)
+    job_id = put_job(settings, body, mocap_dir / "hand_manipnet_cube_med2_rightHand.bvh",
+                     {"side": "right", "endpoints": "open"})
+    log = burst(settings, tmp_path)
+    rec = record(settings, job_id)
+    assert rec.status == "failed" and rec.error.code == "limit_exceeded", (rec.error, log[-3000:])
+    assert "HANDSPLICE_JOB_MAX_MEMORY_MB" in rec.error.message and rec.attempts == 1
