@@ -48,11 +48,23 @@ class JobRecord(BaseModel):
     costs: Any = None
     parent_job: str | None = None  # the job this one was resubmitted from (POST from_job)
     notify: dict[str, Any] | None = None  # webhook: {"url", "events"} (lifecycle/webhooks.py)
+    tenant: str | None = None  # who created it (service/auth.py); None: the open service
     attempt: str | None = None  # token of the current attempt (queued or running)
     queued_at: datetime | None = None  # when the current attempt was queued
     worker: str | None = None  # RQ worker name running the current attempt
     crashes: int = 0  # attempts that ended by a killed process or a lost worker
     output: str | None = None  # blob prefix of the published outputs (None: '<id>/output', older records)
+
+
+def _readable(raw: bytes | None) -> JobRecord | None:
+    """One unreadable record (an older or broken one) must not break a listing for everyone."""
+    if not raw:
+        return None
+    try:
+        return JobRecord.model_validate_json(raw)
+    except ValueError as e:
+        log.error("skipping an unreadable job record: %s", str(e)[:300])
+        return None
 
 
 def atomically(conn: redis.Redis, keys: tuple[str, ...], plan: Callable[[Pipeline], Any]) -> Any:
