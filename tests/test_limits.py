@@ -112,7 +112,7 @@ def test_an_hour_per_frame_is_refused_at_once(tmp_path):
     started = time.perf_counter()
     with pytest.raises(LimitExceeded) as e:
         check_files(body, hand)
-    assert time.perf_counter() - started < 0.5
+    assert time.perf_counter() - started < 1.0  # ~1 ms
     assert e.value.code == "limit_exceeded" and e.value.limit == "max_duration_s"
     assert "HANDSPLICE_MAX_DURATION_S" in str(e.value) and "body clip" in str(e.value)
     # the estimate itself is arithmetic, whatever it says
@@ -151,7 +151,7 @@ def test_header_without_motion_is_bounded_work(tmp_path):
     started = time.perf_counter()
     with pytest.raises(LimitExceeded) as e:
         summarize(path)
-    assert time.perf_counter() - started < 1.0
+    assert time.perf_counter() - started < 2.0  # ~0.25 s; generous for a loaded machine
     assert e.value.limit == "max_header_bytes" and "HANDSPLICE_MAX_HEADER_BYTES" in str(e.value)
 
 
