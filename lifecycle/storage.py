@@ -53,6 +53,14 @@ class BlobStore(Protocol):
         """Raise OSError unless the store can be written right now."""
 
 
+def check_key(key: str) -> str:
+    """`key` if it is a valid blob key: '/'-separated names, none empty, '.', '..' or hidden
+    (hidden names are writes in progress and probes); else ValueError."""
+    if not key or any(p in ("", ".", "..") or p.startswith(".") for p in key.split("/")):
+        raise ValueError(f"bad blob key {key!r}")
+    return key
+
+
 def _fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
     try:
@@ -71,10 +79,7 @@ class LocalStore:
 
     def path(self, key: str) -> Path:
         """Where `key` lives (local stores only; see `local_file`)."""
-        parts = key.split("/")
-        if not key or any(p in ("", ".", "..") or p.startswith(".") for p in parts):
-            raise ValueError(f"bad blob key {key!r}")
-        return self.root.joinpath(*parts)
+        return self.root.joinpath(*check_key(key).split("/"))
 
     @contextmanager
     def writer(self, key: str) -> Iterator[BinaryIO]:
@@ -159,6 +164,12 @@ class LocalStore:
 
 
 def make_store(settings) -> BlobStore:
+    """The S3 store if HANDSPLICE_STORAGE_URL names one (API and workers on separate machines),
+    else the local folder under HANDSPLICE_DATA_DIR."""
+    if settings.storage_url:
+        from lifecycle.s3_store import S3Store  # boto3 only when used
+
+        return S3Store.from_url(settings.storage_url)
     return LocalStore(settings.data_dir / "blobs")
 
 

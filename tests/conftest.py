@@ -15,6 +15,8 @@ from pathlib import Path
 import httpx
 import pytest
 
+from s3_server import s3_server  # noqa: F401  (fixture: a real S3 server, SeaweedFS)
+
 REPO = Path(__file__).resolve().parents[1]
 MOCAP = REPO.parent / "shared" / "data" / "mocap"
 

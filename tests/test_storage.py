@@ -10,9 +10,14 @@ import pytest
 from lifecycle.storage import LocalStore, iter_blob, job_ids, local_file
 
 
-@pytest.fixture
-def store(tmp_path):
-    return LocalStore(tmp_path / "blobs")
+@pytest.fixture(params=["local", "s3"])
+def store(request, tmp_path):
+    if request.param == "local":
+        return LocalStore(tmp_path / "blobs")
+    from lifecycle.s3_store import S3Store
+
+    server = request.getfixturevalue("s3_server")
+    return S3Store(server.bucket, server.new_prefix(), client=server.client())
 
 
 def test_a_failed_write_leaves_nothing(store):
@@ -57,7 +62,9 @@ def test_bad_keys_are_refused(store, key):
         store.put(key, b"x")
 
 
-def test_local_file_of_a_remote_store_is_a_temporary_copy(store):
+def test_local_file_of_a_remote_store_is_a_temporary_copy(tmp_path):
+    store = LocalStore(tmp_path / "blobs")
+
     class Remote:  # any store that is not a local folder: only open() is used
         def open(self, key):
             return store.open(key)

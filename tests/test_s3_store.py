@@ -1,0 +1,234 @@
+"""The S3 blob store against a real S3 server (SeaweedFS): what it adds to the shared contract
+(tests/test_storage.py runs that against both backends), and the whole service on it — API and a
+worker that share no disk, real clips in, the result out, memory flat for 100 MB either way."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import boto3
+import httpx
+import psutil
+import pytest
+from botocore.config import Config
+
+from conftest import REPO, free_port, service_env, stop, wait_until
+from lifecycle.s3_store import S3Store, parse_url
+from lifecycle.settings import LifecycleSettings
+from lifecycle.storage import LocalStore, local_file, make_store
+from test_service_e2e import OPTIONS, submit, wait_done
+
+MiB = 2**20
+
+
+@pytest.fixture
+def store(s3_server):
+    return S3Store(s3_server.bucket, s3_server.new_prefix(), client=s3_server.client(), part_size=5 * MiB)
+
+
+def pending_uploads(store: S3Store) -> list:
+    return store.client.list_multipart_uploads(Bucket=store.bucket, Prefix=store.prefix).get("Uploads", [])
+
+
+def test_a_large_blob_is_invisible_until_its_writer_closes(store):
+    data = bytes(range(256)) * (12 * MiB // 256) + b"tail"  # three parts, the last one short
+    with store.writer("j1/output/result.bvh") as out:
+        for i in range(0, len(data), 300_000):
+            out.write(data[i:i + 300_000])
+            if i > 6 * MiB:  # one part is already on the server
+                assert pending_uploads(store) and not store.exists("j1/output/result.bvh")
+                assert list(store.list("j1")) == []
+    assert store.size("j1/output/result.bvh") == len(data)
+    with store.open("j1/output/result.bvh") as f:
+        assert b"".join(iter(lambda: f.read(MiB), b"")) == data
+    assert pending_uploads(store) == []
+
+
+def test_a_failed_large_write_is_aborted_on_the_server(store):
+    store.put("j1/output/result.bvh", b"the earlier result")
+    with pytest.raises(ConnectionResetError):
+        with store.writer("j1/output/result.bvh") as out:
+            out.write(b"x" * 11 * MiB)
+            raise ConnectionResetError("client went away")
+    assert pending_uploads(store) == []
+    with store.open("j1/output/result.bvh") as f:
+        assert f.read() == b"the earlier result"  # neither replaced nor damaged
+
+
+def test_prefixes_and_job_ids_do_not_leak_into_each_other(s3_server, store):
+    other = S3Store(store.bucket, s3_server.new_prefix(), client=s3_server.client())
+    other.put("j1/input/body.bvh", b"not yours")
+    store.put("j1/input/body.bvh", b"mine")
+    store.put("j10/input/body.bvh", b"a neighbour whose id starts the same")
+    assert [b.key for b in store.list("j1")] == ["j1/input/body.bvh"]
+    store.check()  # its probe is never listed
+    store.delete("j1")
+    assert [b.key for b in store.list()] == ["j10/input/body.bvh"]
+    assert [b.key for b in other.list()] == ["j1/input/body.bvh"]
+    with pytest.raises(ValueError):
+        store.delete("")  # never 'everything'
+
+
+def test_local_file_is_a_temporary_download(store):
+    store.put("j1/input/body.bvh", b"HIERARCHY\n")
+    with local_file(store, "j1/input/body.bvh") as path:
+        assert path.read_bytes() == b"HIERARCHY\n" and path.name == "body.bvh"
+    assert not path.exists()
+    with pytest.raises(FileNotFoundError):
+        with local_file(store, "j1/input/hand.bvh"):
+            pass
+
+
+def test_store_failures_are_os_errors(s3_server, store):
+    no_retry = Config(retries={"mode": "standard", "max_attempts": 1}, connect_timeout=2)
+    wrong_key = boto3.client("s3", endpoint_url=s3_server.endpoint, aws_access_key_id="nobody",
+                             aws_secret_access_key="wrong", region_name="us-east-1", config=no_retry)
+    with pytest.raises(OSError, match="InvalidAccessKeyId"):
+        S3Store(store.bucket, client=wrong_key).check()
+    gone = boto3.client("s3", endpoint_url=f"http://127.0.0.1:{free_port()}", aws_access_key_id="a",
+                        aws_secret_access_key="b", region_name="us-east-1", config=no_retry)
+    dead = S3Store(store.bucket, client=gone)
+    for call in (dead.check, lambda: dead.put("j1/a", b"x"), lambda: dead.size("j1/a"), lambda: list(dead.list())):
+        with pytest.raises(OSError):
+            call()
+
+
+def test_storage_url_selects_the_store(monkeypatch, s3_server, tmp_path):
+    for k, v in s3_server.env().items():
+        monkeypatch.setenv(k, v)
+    s3 = make_store(LifecycleSettings(storage_url="s3://my-bucket/studio/handsplice/", data_dir=tmp_path))
+    assert isinstance(s3, S3Store) and (s3.bucket, s3.prefix) == ("my-bucket", "studio/handsplice/")
+    assert isinstance(make_store(LifecycleSettings(data_dir=tmp_path)), LocalStore)
+    assert parse_url("s3://b") == ("b", "")
+    for bad in ("/var/blobs", "s3:///prefix", "gs://bucket/x", "s3://bucket/../x"):
+        with pytest.raises(ValueError):
+            LifecycleSettings(storage_url=bad)
+
+
+# ---------------------------------------------------------------- the service on S3
+
+class S3Service:
+    def __init__(self, url: str, store: S3Store, api: subprocess.Popen, worker: subprocess.Popen, root: Path):
+        self.url, self.store, self.api, self.worker, self.root = url, store, api, worker, root
+
+    def client(self) -> httpx.Client:
+        return httpx.Client(base_url=self.url, timeout=60)
+
+
+@pytest.fixture(scope="module")
+def s3_service(redis_url, s3_server, tmp_path_factory):
+    """API and worker as two processes that share only Redis and the bucket: each has its own
+    data folder, as on two machines."""
+    root = tmp_path_factory.mktemp("s3-service")
+    queue = f"hs-s3-{uuid.uuid4().hex[:8]}"
+    prefix = s3_server.new_prefix()
+    extra = dict(storage_url=f"s3://{s3_server.bucket}/{prefix}", retries=1, retry_backoff_s="[0]")
+    api_env = {**service_env(redis_url, root / "api-disk", queue, **extra), **s3_server.env()}
+    worker_env = {**service_env(redis_url, root / "worker-disk", queue, **extra), **s3_server.env()}
+    port = free_port()
+    worker = subprocess.Popen([sys.executable, "-m", "worker"], env=worker_env, cwd=REPO,
+                              stdout=open(root / "worker.log", "wb"), stderr=subprocess.STDOUT)
+    api = subprocess.Popen([sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory",
+                            "--host", "127.0.0.1", "--port", str(port)], env=api_env, cwd=REPO,
+                           stdout=open(root / "api.log", "wb"), stderr=subprocess.STDOUT)
+    svc = S3Service(f"http://127.0.0.1:{port}", S3Store(s3_server.bucket, prefix, client=s3_server.client()),
+                    api, worker, root)
+    try:
+        def ready():
+            if api.poll() is not None or worker.poll() is not None:
+                raise AssertionError(f"service died; logs in {root}:\n" + (root / "api.log").read_text()[-3000:]
+                                     + (root / "worker.log").read_text()[-3000:])
+            try:
+                r = httpx.get(f"{svc.url}/readyz", timeout=5)
+                return r.status_code == 200 and r.json()["checks"]["storage"] == "ok"
+            except httpx.HTTPError:
+                return False
+
+        wait_until(ready, 90, "API and worker on S3 to be ready")
+        yield svc
+    finally:
+        stop(api)
+        stop(worker)
+
+
+def test_service_on_s3_splices_real_clips(s3_service, mocap_dir):
+    with s3_service.client() as c:
+        job, _ = wait_done(c, submit(c, mocap_dir, options=OPTIONS, metadata={"shot": "sh010"}))
+        assert job["status"] == "succeeded", job
+        result = c.get(job["links"]["result"])
+        assert result.status_code == 200 and result.content.startswith(b"HIERARCHY")
+        assert len(c.get(job["links"]["alignment"]).json()["hand_frame_for_body_frame"]) == 233
+        names = {b.key.rsplit("/", 1)[-1] for b in s3_service.store.list(job["id"])}
+        assert {"body.bvh", "hand.bvh", "result.bvh", "alignment.json"} <= names
+        stored = next(b for b in s3_service.store.list(job["id"]) if b.key.endswith("/result.bvh"))
+        with s3_service.store.open(stored.key) as f:
+            assert f.read() == result.content  # what the worker put is what the API serves
+
+        # Same request twice -> same bytes, through the bucket both times.
+        again, _ = wait_done(c, submit(c, mocap_dir, options=OPTIONS))
+        assert c.get(again["links"]["result"]).content == result.content
+
+        assert c.delete(job["links"]["self"]).status_code == 204
+        assert list(s3_service.store.list(job["id"])) == []
+    for disk in ("api-disk", "worker-disk"):  # nothing went through a local folder
+        blobs = s3_service.root / disk / "blobs"
+        assert not blobs.exists() or not any(p.is_file() for p in blobs.rglob("*")), disk
+
+
+def peak_rss_growth_mb(pid: int, action) -> tuple[float, object]:
+    """Highest RSS of process `pid` while `action()` runs, above its RSS before, in MB."""
+    proc = psutil.Process(pid)
+    before, peak, done = proc.memory_info().rss, [0], threading.Event()
+
+    def sample():
+        while not done.is_set():
+            peak[0] = max(peak[0], proc.memory_info().rss)
+            time.sleep(0.01)
+
+    t = threading.Thread(target=sample)
+    t.start()
+    try:
+        value = action()
+    finally:
+        done.set()
+        t.join()
+    return (peak[0] - before) / MiB, value
+
+
+def test_100mb_up_and_down_through_the_api_keeps_its_memory_flat(s3_service, mocap_dir, tmp_path):
+    big = tmp_path / "big.bvh"
+    with open(big, "wb") as f:
+        f.write((mocap_dir / "body_cmu_19_09_conversation_explain_gestures_walk.bvh").read_bytes().split(b"MOTION")[0])
+        f.write(b"MOTION\nFrames: 1\nFrame Time: 0.01\n")
+        line = b"0 " * 200 + b"\n"
+        f.write(line * (100 * MiB // len(line)))
+    with s3_service.client() as c:
+        def upload():
+            with open(big, "rb") as f:
+                return c.post("/v1/jobs", files={"body": ("big.bvh", f), "hand": ("h.bvh", b"not a bvh")})
+
+        grew, r = peak_rss_growth_mb(s3_service.api.pid, upload)
+        assert r.status_code == 422 and r.json()["part"] == "hand", r.text
+        print(f"\nAPI peak RSS growth during a 100 MB upload to S3: {grew:.1f} MB")
+        assert grew < 40, f"API memory grew by {grew:.0f} MB during a 100 MB upload to S3"
+
+        # A finished job whose result is 100 MB: the download streams from the bucket.
+        job, _ = wait_done(c, submit(c, mocap_dir, options=OPTIONS))
+        assert job["status"] == "succeeded", job
+        key = next(b.key for b in s3_service.store.list(job["id"]) if b.key.endswith("/result.bvh"))
+        with open(big, "rb") as f:
+            s3_service.store.put(key, f)
+
+        def download():
+            with c.stream("GET", job["links"]["result"]) as resp:
+                return resp.status_code, sum(len(chunk) for chunk in resp.iter_bytes(MiB))
+
+        grew, (status, size) = peak_rss_growth_mb(s3_service.api.pid, download)
+        assert status == 200 and size == big.stat().st_size
+        print(f"API peak RSS growth during a 100 MB download from S3: {grew:.1f} MB")
+        assert grew < 40, f"API memory grew by {grew:.0f} MB during a 100 MB download from S3"
