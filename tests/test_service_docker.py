@@ -46,8 +46,8 @@ def run_help(cmd: list[str]) -> subprocess.CompletedProcess:
 
 def test_every_command_runs():
     for cmd in commands():
-        if cmd[0] in ("redis-server", "redis-cli"):
-            continue  # the official Redis image's own
+        if cmd[0] in ("redis-server", "redis-cli", "wget"):
+            continue  # the official Redis and SeaweedFS images' own (tests/test_s3_store.py checks the latter)
         if cmd[:2] == ["python", "-c"]:
             paths = re.findall(r"http://127\.0\.0\.1:8000(/\w+)", cmd[2])
             from service.app import create_app
