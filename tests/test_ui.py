@@ -205,12 +205,18 @@ def test_job_page_draws_both_clips_and_follows_the_frame(service, wave_job, watc
     page.wait_for_timeout(300)
     assert page.evaluate(f"{v}.frame") == stopped, "pause did not stop playback"
 
-    # A click in the plot picks a body frame and the hand frame that should match it.
+    # A click in the plot picks a body frame and the hand frame that should match it. (The plot's
+    # margins are warp.js's M: left 56, right 12, top 12, bottom 48; the band is its first 12 px.)
     box = page.locator("#warp").bounding_box()
     page.mouse.click(box["x"] + 56 + (box["width"] - 68) / 2, box["y"] + 12 + (box["height"] - 60) / 2)
     assert abs(page.evaluate(f"{v}.frame") - 93) <= 1
     assert abs(page.evaluate(f"{v}.handFrame") - 158.5) <= 1
     assert not page.is_checked("#follow")
+
+    # A click on the confidence band under the plot jumps there, following the warp again.
+    page.mouse.click(box["x"] + 56 + (box["width"] - 68) / 4, box["y"] + box["height"] - 48 + 9)
+    assert abs(page.evaluate(f"{v}.frame") - 46) <= 1 and page.is_checked("#follow")
+    assert page.evaluate(f"{v}.handFrame") == alignment["hand_frame_for_body_frame"][page.evaluate(f"{v}.frame")]
 
     # A region from two corners on the warp, shown in the list, removable.
     page.check("#follow")
