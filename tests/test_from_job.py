@@ -8,6 +8,8 @@ import json
 
 from lifecycle.records import JobRecord
 from test_service_e2e import HAND, submit, wait_done
+from test_service_tenants import auth, studio  # noqa: F401 (a fixture)
+from test_service_tenants import submit as tenants_submit
 
 WAVE = "body_bandai_dataset-2_wave-right-hand_normal_001.bvh"  # 187 frames at 30 fps
 OPTIONS = {"side": "right"}
@@ -87,3 +89,21 @@ def test_records_from_before_parent_job_still_load():
     old = {"id": "a" * 32, "body": {"filename": "b.bvh", "size": 1}, "hand": {"filename": "h.bvh", "size": 1},
            "result_filename": "b_spliced.bvh"}
     assert JobRecord.model_validate_json(json.dumps(old)).parent_job is None
+
+
+def test_from_job_is_for_the_same_tenant_only(studio):
+    """Another tenant's job does not exist for this one: not to reuse, not to download."""
+    keys = studio.keys
+    r = tenants_submit(studio, keys["a"])
+    assert r.status_code == 202, r.text
+    a_job = r.json()
+    r = studio.post("/v1/jobs", files={"from_job": (None, a_job["id"])}, headers=auth(keys["b"]))
+    assert r.status_code == 404 and r.json()["code"] == "job_not_found", r.text
+    r = studio.get(f"/v1/jobs/{a_job['id']}/inputs/body", headers=auth(keys["b"]))
+    assert r.status_code == 404 and r.json()["code"] == "job_not_found", r.text
+    r = studio.post("/v1/jobs", files={"from_job": (None, a_job["id"])}, headers=auth(keys["a"]))
+    assert r.status_code == 202 and r.json()["parent_job"] == a_job["id"], r.text
+    child = r.json()
+    assert studio.get(f"/v1/jobs/{child['id']}", headers=auth(keys["b"])).status_code == 404
+    r = studio.get(f"/v1/jobs/{child['id']}/inputs/hand", headers=auth(keys["a"]))
+    assert r.status_code == 200 and r.content == studio.clip[1][1][1]
