@@ -12,7 +12,6 @@ import sys
 import threading
 import time
 import uuid
-from datetime import datetime, timedelta
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import httpx
@@ -27,15 +26,17 @@ BODY = "body_cmu_19_09_conversation_explain_gestures_walk.bvh"
 HAND = "hand_leap_jaanga_gesture-typing.bvh"
 OPTIONS = {"side": "right", "endpoints": "open"}
 SECRET = "whsec_" + base64.b64encode(b"handsplice-test-secret-0123456789").decode()
-TIMEOUT_S = 4  # per attempt (10 s by default)
+TIMEOUT_S = 30  # per attempt (10 s by default); a short one is tested on its own
 
 
 class Receiver(BaseHTTPRequestHandler):
-    """Answers each path with its scripted statuses in turn (then 200); "slow" sleeps past the
-    service's timeout first. Records every request."""
+    """Answers each path with its scripted answers in turn (then 200): a status, "hold" (answer 200
+    once `release` is set) or a number of seconds to sleep first. Records every request."""
 
     script: dict[str, list] = {}
     seen: list[dict] = []
+    open_requests: set[str] = set()
+    release = threading.Event()
     lock = threading.Lock()
 
     def do_POST(self):
@@ -45,16 +46,23 @@ class Receiver(BaseHTTPRequestHandler):
                                     "body": body, "at": time.monotonic()})
             answers = type(self).script.get(self.path, [])
             answer = answers.pop(0) if answers else 200
-        if answer == "slow":
-            time.sleep(TIMEOUT_S + 1.5)
-            answer = 200
+            type(self).open_requests.add(self.path)
         try:
+            if answer == "hold":
+                self.release.wait(60)
+                answer = 200
+            elif isinstance(answer, float):
+                time.sleep(answer)
+                answer = 200
             self.send_response(answer)
             self.send_header("Content-Length", "2")
             self.end_headers()
             self.wfile.write(b"ok")
         except OSError:
             pass  # the service gave up on us
+        finally:
+            with self.lock:
+                type(self).open_requests.discard(self.path)
 
     def log_message(self, *a):
         pass
@@ -113,7 +121,7 @@ def _submit(hs: Client, mocap, notify: dict, **kw):
     return hs.submit(mocap / kw.pop("body", BODY), mocap / HAND, options=OPTIONS, notify=notify, **kw)
 
 
-def _deliveries(hs: Client, job_id: str, n: int, state: str, timeout: float = 30) -> list[dict]:
+def _deliveries(hs: Client, job_id: str, n: int, state: str, timeout: float = 90) -> list[dict]:
     def settled():
         d = hs.deliveries(job_id)["deliveries"]
         return d if len(d) == n and all(x["state"] == state for x in d) else None
@@ -177,23 +185,36 @@ def test_only_the_events_asked_for_and_failed_and_canceled_ends(hooked, receiver
     Webhook(SECRET).verify(r["body"], r["headers"])
 
 
-def test_a_slow_receiver_times_out_without_holding_the_splice_worker(hooked, receiver, mocap_dir):
-    Receiver.script["/slow"] = ["slow"]
-    with Client(hooked) as hs:
-        job = _submit(hs, mocap_dir, {"url": f"{receiver}/slow"})
-        assert hs.wait(job.id, timeout=120).status == "succeeded"
-        wait_until(lambda: Receiver.requests("/slow"), 20, "the first attempt to reach the receiver", 0.05)
-        other = _submit(hs, mocap_dir, {"url": f"{receiver}/other"})  # the one splice worker is free
-        other = hs.wait(other.id, timeout=60)
-        assert other.status == "succeeded"
-        (delivery,) = _deliveries(hs, job.id, 1, "delivered")
-    a1, a2 = delivery["attempts"]
-    first_attempt_ended = datetime.fromisoformat(a1["at"]) + timedelta(seconds=a1["duration_s"])
-    assert other.finished_at < first_attempt_ended  # spliced while the delivery still waited
-    assert a1["status_code"] is None and a1["error"] == f"no answer within {TIMEOUT_S} s"
-    assert TIMEOUT_S <= a1["duration_s"] < TIMEOUT_S + 1.5 and a2["status_code"] == 200
-    ids = {r["headers"]["webhook-id"] for r in Receiver.requests("/slow")}
-    assert ids == {delivery["webhook_id"]}
+def test_a_slow_receiver_does_not_hold_the_splice_worker(hooked, receiver, mocap_dir):
+    """The receiver holds the first delivery open; meanwhile the one splice worker takes and
+    finishes another job. Released, the delivery completes."""
+    Receiver.release.clear()
+    Receiver.script["/hold"] = ["hold"]
+    try:
+        with Client(hooked) as hs:
+            job = _submit(hs, mocap_dir, {"url": f"{receiver}/hold"})
+            assert hs.wait(job.id, timeout=120).status == "succeeded"
+            wait_until(lambda: "/hold" in Receiver.open_requests, 30, "the delivery to reach the receiver", 0.05)
+            other = _submit(hs, mocap_dir, {"url": f"{receiver}/other"})
+            assert hs.wait(other.id, timeout=120).status == "succeeded"
+            assert "/hold" in Receiver.open_requests  # spliced while the delivery was still waiting
+            assert hs.deliveries(job.id)["deliveries"][0]["attempts"] == []
+            Receiver.release.set()
+            (delivery,) = _deliveries(hs, job.id, 1, "delivered")
+    finally:
+        Receiver.release.set()
+    (attempt,) = delivery["attempts"]
+    assert attempt["status_code"] == 200 and attempt["duration_s"] > 0
+
+
+def test_an_attempt_gives_up_after_its_timeout(receiver):
+    from lifecycle.webhooks import WebhookSettings, _attempt, secret_key
+
+    Receiver.script["/sleepy"] = [3.0]
+    attempt, may_retry = _attempt(f"{receiver}/sleepy", "msg_3", b"{}", secret_key(SECRET),
+                                  WebhookSettings(allow_hosts="127.0.0.1", timeout_s=1))
+    assert attempt.status_code is None and attempt.error == "no answer within 1 s" and may_retry
+    assert 1 <= attempt.duration_s < 2.5
 
 
 @pytest.mark.parametrize("url", [
