@@ -100,10 +100,17 @@ def _honours(result, constraints, hand_fps, body_fps):
     frames = _frames(result)
     assert np.all(np.diff(frames[~np.isnan(frames)]) > 0)
     assert np.nanmin(frames) >= 0 and np.nanmax(frames) <= result.alignment["hand"]["frames"] - 1 + 1e-9
+    last = result.alignment["hand"]["frames"] - 1
     for p in constraints.get("pairs", []):
         b = p["body_frame"] if "body_frame" in p else p["body_time"] * body_fps
         h = p["hand_frame"] if "hand_frame" in p else p["hand_time"] * hand_fps
-        assert abs(_read(frames, b) - h) <= p.get("tolerance", 0) + 1e-4, (p, _read(frames, b))
+        tol = p.get("tolerance", 0) + 1e-4
+        if np.isnan(frames[int(np.floor(b))]) or np.isnan(frames[int(np.ceil(b))]):
+            # a pin between body frames, where the warp enters or leaves the hand clip: the body
+            # frame on the far side has no hand frame (null), so only a pin at the clip's end may be there
+            assert h <= tol or h >= last - tol, (p, frames[int(np.floor(b))], frames[int(np.ceil(b))])
+            continue
+        assert abs(_read(frames, b) - h) <= tol, (p, _read(frames, b))
     for r in constraints.get("regions", []):
         (b0, b1), (h0, h1) = r["body"], r["hand"]
         tol = r.get("tolerance", 0) + 1e-4
