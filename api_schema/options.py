@@ -52,3 +52,14 @@ class SpliceOptions(BaseModel):
         None, gt=0, le=1, description="Pass-1 band half-width as a fraction of the clip length (default: automatic).")
     band_pass2: int | None = Field(
         None, ge=1, le=1000, description="Pass-2 band half-width around the pass-1 path, in frames of the common rate.")
+    body_take: str | None = Field(
+        None, min_length=1, max_length=512,
+        description="Take of the body file (FBX stack / USD SkelAnimation): its exact name, else a unique "
+                    "case-insensitive suffix. Needed when the file has several takes.")
+    hand_take: str | None = Field(
+        None, min_length=1, max_length=512, description="Take of the hand file, as body_take.")
+    output_format: Literal["bvh", "fbx", "usd", "usda", "usdz"] | None = Field(
+        None, description="Format of the result (usd = binary usdc). Default: the body file's format.")
+    timecode: Literal["ignore", "prior", "trust"] = Field(
+        "prior", description="Take start timecodes, where both files carry one: ignore them; prior: report the "
+                             "offset and keep the alignment near the timecode line; trust: align by timecode alone.")

@@ -27,9 +27,14 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     splice = sub.add_parser("splice", help="align HAND to BODY and write BODY with HAND's fingers")
-    splice.add_argument("body", type=Path, help="body clip (BVH)")
-    splice.add_argument("hand", type=Path, help="hand clip (BVH)")
-    splice.add_argument("-o", "--output", type=Path, required=True, help="spliced BVH to write")
+    splice.add_argument("body", type=Path, help="body clip (BVH, binary FBX or USD; told apart by content)")
+    splice.add_argument("hand", type=Path, help="hand clip (BVH, binary FBX or USD)")
+    splice.add_argument("-o", "--output", type=Path, required=True,
+                        help="spliced clip to write; its extension picks the format (.bvh .fbx .usd .usdc .usda .usdz)")
+    splice.add_argument("--body-take", help="the body file's take: exact name or a unique suffix (files with several)")
+    splice.add_argument("--hand-take", help="the hand file's take, as --body-take")
+    splice.add_argument("--timecode", choices=["ignore", "prior", "trust"], default="prior",
+                        help="take start timecodes, where both files carry one (default: prior)")
     splice.add_argument("--constraints", type=Path, help="constraints JSON (api_schema/constraints.schema.json)")
     splice.add_argument("--alignment", type=Path, help="write the alignment JSON here")
     splice.add_argument("--side", choices=["left", "right", "both"], default="both")
@@ -72,21 +77,24 @@ def _read_json(path: Path | None, what: str):
 
 
 def _splice(args) -> int:
-    from handsplice.motion.bvh import write_bvh
+    from handsplice.motion.formats import format_for_path, write_motion
     from handsplice.pipeline import splice_files
     from handsplice.progress import StageBar
 
     for path in (args.body, args.hand):
         if not path.is_file():
             raise OptionsError("no such file", where=str(path))
-    options = {"side": args.side, "wrist": args.wrist, "endpoints": args.endpoints, "per_side_warp": args.per_side}
+    out_format = format_for_path(args.output)
+    options = {"side": args.side, "wrist": args.wrist, "endpoints": args.endpoints, "per_side_warp": args.per_side,
+               "timecode": args.timecode, "output_format": out_format}
+    options.update({k: v for k, v in (("body_take", args.body_take), ("hand_take", args.hand_take)) if v})
     joint_map = _read_json(args.map, "joint map")
     if joint_map is not None:
         options["joint_map"] = joint_map
     constraints = _read_json(args.constraints, "constraints")
     with StageBar("splice") as bar:  # drawn only on a terminal, and only for takes that take a while
         result = splice_files(args.body, args.hand, constraints, options, progress=bar)
-    write_bvh(result.motion, args.output)
+    write_motion(result.motion, args.output, out_format, start_s=result.start_s.get("body"))
     if args.alignment:
         args.alignment.write_text(json.dumps(result.alignment, indent=1))
     if args.report:

@@ -56,3 +56,15 @@ class LimitExceeded(HandspliceError):
                  where: str | None = None):
         super().__init__(message, where=where)
         self.limit, self.value, self.maximum, self.env = limit, value, maximum, env
+
+
+class FormatError(HandspliceError):
+    """A file that is not a motion format handsplice reads, or one it cannot read (where and why)."""
+
+    code = "format_invalid"
+
+
+class TakeError(HandspliceError):
+    """A file with several takes and no (or no matching) choice; the message lists the takes."""
+
+    code = "take_required"

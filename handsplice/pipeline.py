@@ -23,7 +23,7 @@ from handsplice.align.two_pass import Alignment, Settings, TimeConstraints, alig
 from handsplice.errors import ConstraintError, JointRoleError, OptionsError
 from handsplice.limits import check_files
 from handsplice.motion import Motion
-from handsplice.motion.bvh import read_bvh, read_bvh_header
+from handsplice.motion.formats import check_header, read_clips
 from handsplice.motion.kinematics import forward_kinematics
 from handsplice.motion.roles import ArmRoles, find_arm, find_torso, sides_present
 from handsplice.splice.splice import splice_hand
@@ -41,6 +41,8 @@ class SpliceResult:
     hand_tracks: dict = field(default_factory=dict)
     settings: Settings | None = None
     time_constraints: TimeConstraints | None = None
+    formats: dict[str, str] = field(default_factory=dict)  # 'body' / 'hand' -> the file's format
+    start_s: dict[str, float | None] = field(default_factory=dict)  # each take's start time, if the file has one
 
 
 def _validated(model, value, error, where: str):
@@ -155,12 +157,13 @@ def _with_where(fn, clip, *args):
 
 
 def check_inputs(body_path, hand_path, constraints=None, options=None) -> None:
-    """The cheap checks: options, BVH headers, joint roles, constraint schema and ranges."""
+    """The cheap checks: options, headers (format by content, takes), joint roles, constraint
+    schema and ranges. Never loads Blender or reads the motion."""
     opts = parse_options(options)
     cons = parse_constraints(constraints)
-    body_h, hand_h = read_bvh_header(body_path), read_bvh_header(hand_path)
-    body = Motion(body_h.joints, body_h.frame_time, np.zeros((0, body_h.n_channels)), Path(body_path).stem)
-    hand = Motion(hand_h.joints, hand_h.frame_time, np.zeros((0, hand_h.n_channels)), Path(hand_path).stem)
+    body_h = check_header(body_path, opts.body_take, "body clip")
+    hand_h = check_header(hand_path, opts.hand_take, "hand clip")
+    body, hand = body_h.skeleton(Path(body_path).stem), hand_h.skeleton(Path(hand_path).stem)
     _roles(opts, body, hand, _sides(opts, body, hand))
     time_constraints(cons, body_h.n_frames, 1 / body_h.frame_time, hand_h.n_frames, 1 / hand_h.frame_time,
                      opts.endpoints == "open")
@@ -176,7 +179,9 @@ def settings_for(options: SpliceOptions) -> Settings:
 
 
 def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
-                   progress: Progress | None = None) -> SpliceResult:
+                   progress: Progress | None = None, start_s: tuple[float | None, float | None] = (None, None)
+                   ) -> SpliceResult:
+    """`start_s`: the body and hand takes' start times (timecodes) where the files carry them."""
     report = progress or (lambda stage, fraction: None)
     timings: dict[str, float] = {}
     clock = time.perf_counter()
@@ -207,6 +212,12 @@ def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
     settings = settings_for(opts)
     warps: dict[str, Alignment] = {}
     hand_times: dict[str, np.ndarray] = {}
+    line = timecode_line(start_s, body.n_frames, body.fps) if opts.timecode != "ignore" else None
+    if opts.timecode == "trust" and line is not None:
+        hand_end = (hand.n_frames - 1) / hand.fps
+        by_timecode = np.where((line >= -1e-9) & (line <= hand_end + 1e-9), np.clip(line, 0.0, hand_end), np.nan)
+        hand_times = {s: by_timecode for s in sides}
+        groups = []
     for k, group in enumerate(groups):
         report("align", 0.2 + 0.6 * k / len(groups))
         result = align([body_tracks[s] for s in group], [hand_tracks[s] for s in group],
@@ -227,7 +238,35 @@ def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
     lap("splice")
     report("done", 1.0)
     alignment = alignment_document(body, hand, sides, hand_times, warps, opts, cons, timings)
-    return SpliceResult(out, alignment, timings, warps, body_tracks, hand_tracks, settings, tc)
+    if line is not None or any(v is not None for v in start_s):
+        alignment["timecode"] = timecode_report(start_s, line, hand_times[sides[0]], body.fps, opts.timecode)
+    return SpliceResult(out, alignment, timings, warps, body_tracks, hand_tracks, settings, tc,
+                        start_s={"body": start_s[0], "hand": start_s[1]})
+
+
+DEPARTURE_S = 0.1  # the alignment JSON lists where the path leaves the timecode line by more than this
+
+
+def timecode_line(start_s, n_body: int, body_fps: float) -> np.ndarray | None:
+    """Hand time (s, from the hand take's start) that each body frame shares a timecode with;
+    None unless both takes carry a start time."""
+    body_start, hand_start = start_s
+    if body_start is None or hand_start is None:
+        return None
+    return body_start + np.arange(n_body) / body_fps - hand_start
+
+
+def timecode_report(start_s, line, hand_time, body_fps: float, mode: str) -> dict:
+    body_start, hand_start = start_s
+    doc = {"mode": mode, "body_start_s": body_start, "hand_start_s": hand_start,
+           "offset_s": None if line is None else round(hand_start - body_start, 6), "departures": []}
+    if line is not None:
+        off = np.abs(hand_time - line) > DEPARTURE_S
+        off &= ~np.isnan(hand_time)
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], off.astype(np.int8), [0]])))
+        doc["departures"] = [[int(a), int(b) - 1] for a, b in zip(edges[::2], edges[1::2])]
+        doc["departure_threshold_s"] = DEPARTURE_S
+    return doc
 
 
 def _tracked(arms: dict[str, ArmRoles], torso: int | None) -> list[int]:
@@ -294,12 +333,14 @@ def splice_files(body_path, hand_path, constraints=None, options=None,
                  progress: Progress | None = None) -> SpliceResult:
     report = progress or (lambda stage, fraction: None)
     report("read", 0.0)
+    opts = parse_options(options)
     started = time.perf_counter()
-    parse_options(options), parse_constraints(constraints)  # bad JSON is refused before any file is read
+    parse_constraints(constraints)  # bad JSON is refused before any file is read
     check_files(body_path, hand_path, options)  # and what exceeds the limits before the rows are
-    body, hand = read_bvh(body_path), read_bvh(hand_path)
+    body, hand = read_clips([(body_path, opts.body_take, "body clip"), (hand_path, opts.hand_take, "hand clip")])
     read_s = time.perf_counter() - started
-    result = splice_motions(body, hand, constraints, options, progress)
+    result = splice_motions(body.motion, hand.motion, constraints, opts, progress, (body.start_s, hand.start_s))
+    result.formats = {"body": body.format, "hand": hand.format}
     result.timings = {"read": read_s, **result.timings}
     result.alignment["timings_s"] = {k: round(v, 4) for k, v in result.timings.items()}
     return result

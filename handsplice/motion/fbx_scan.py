@@ -1,0 +1,210 @@
+"""A small reader of binary FBX's node tree: enough for takes, frame rate, start time and the
+skeleton's size, without Blender and without reading any array (mesh data is skipped by offset).
+
+Bounded on hostile input: every node's end offset must lie inside its parent, depth and node
+count are capped, and only the few top-level sections needed are descended into."""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from handsplice.errors import FormatError
+
+MAGIC = b"Kaydara FBX Binary  \x00"
+KTIME_PER_SECOND = 46186158000
+_MAX_DEPTH = 32
+_MAX_NODES = 2_000_000
+# FBX TimeMode enum -> frames per second (0 = default, 14 = custom: CustomFrameRate)
+_TIME_MODES = {1: 120.0, 2: 100.0, 3: 60.0, 4: 50.0, 5: 48.0, 6: 30.0, 7: 30.0, 8: 29.97, 9: 29.97,
+               10: 25.0, 11: 24.0, 12: 1000.0, 13: 23.976, 15: 96.0, 16: 72.0, 17: 59.94, 18: 119.88}
+_WANTED = {"GlobalSettings", "Objects", "Connections", "Takes"}
+_SCALARS = {b"Y": ("<h", 2), b"C": ("<?", 1), b"I": ("<i", 4), b"F": ("<f", 4), b"D": ("<d", 8), b"L": ("<q", 8)}
+
+
+@dataclass
+class FbxTake:
+    name: str
+    start: float  # seconds (the take's local start: a timecode when the capture tool wrote one)
+    stop: float
+
+
+@dataclass
+class FbxInfo:
+    version: int
+    fps: float | None
+    unit_scale: float  # centimetres per file unit (GlobalSettings UnitScaleFactor)
+    takes: list[FbxTake]
+    bones: dict[int, str]  # LimbNode model id -> name
+    parents: dict[int, int] = field(default_factory=dict)  # model id -> parent model id
+    header_bytes: int = 0  # bytes of everything but the Objects arrays (what was actually read)
+
+    @property
+    def depth(self) -> int:
+        deepest = 0
+        for b in self.bones:
+            d, p, seen = 1, self.parents.get(b), {b}
+            while p in self.bones and p not in seen:
+                seen.add(p)
+                d, p = d + 1, self.parents.get(p)
+            deepest = max(deepest, d)
+        return deepest
+
+
+class _Node:
+    __slots__ = ("name", "props", "children")
+
+    def __init__(self, name, props, children):
+        self.name, self.props, self.children = name, props, children
+
+    def child(self, name):
+        return next((c for c in self.children if c.name == name), None)
+
+
+class _Reader:
+    def __init__(self, f, size: int, source: str):
+        self.f, self.size, self.source = f, size, source
+        self.nodes = 0
+        self.read_bytes = 0
+
+    def fail(self, why: str) -> FormatError:
+        return FormatError(f"not a readable binary FBX: {why}", where=self.source)
+
+    def read(self, n: int) -> bytes:
+        b = self.f.read(n)
+        if len(b) != n:
+            raise self.fail("truncated")
+        self.read_bytes += n
+        return b
+
+    def node(self, wide: bool, limit: int, depth: int, descend) -> _Node | None:
+        """One node record at the current offset (None for the null record that ends a list)."""
+        start = self.f.tell()
+        head = self.read(25 if wide else 13)
+        end, n_props, props_len = struct.unpack("<QQQ" if wide else "<III", head[:-1])
+        name_len = head[-1]
+        if end == 0 and n_props == 0 and props_len == 0 and name_len == 0:
+            return None
+        if not start < end <= limit or props_len > end - start:
+            raise self.fail(f"a node at byte {start} ends outside its parent")
+        self.nodes += 1
+        if self.nodes > _MAX_NODES or depth > _MAX_DEPTH:
+            raise self.fail("too many or too deeply nested nodes")
+        name = self.read(name_len).decode("latin-1")
+        props_start = self.f.tell()
+        if not descend(name, depth):
+            self.f.seek(end)
+            return _Node(name, [], [])
+        props = [self.prop() for _ in range(min(n_props, 64))]
+        self.f.seek(props_start + props_len)
+        children = []
+        while self.f.tell() < end:
+            child = self.node(wide, end, depth + 1, descend)
+            if child is None:
+                break
+            children.append(child)
+        self.f.seek(end)
+        return _Node(name, props, children)
+
+    def prop(self):
+        kind = self.read(1)
+        if kind in _SCALARS:
+            fmt, n = _SCALARS[kind]
+            return struct.unpack(fmt, self.read(n))[0]
+        if kind in (b"S", b"R"):
+            (n,) = struct.unpack("<I", self.read(4))
+            if n > 1 << 20:
+                raise self.fail("a string property is implausibly long")
+            raw = self.read(n)
+            return raw.decode("utf-8", errors="replace") if kind == b"S" else raw
+        if kind in (b"f", b"d", b"l", b"i", b"b"):
+            _, _, n = struct.unpack("<III", self.read(12))
+            self.f.seek(n, 1)  # arrays are never needed here
+            return None
+        raise self.fail(f"unknown property type {kind!r}")
+
+
+def _descend(name: str, depth: int) -> bool:
+    if depth == 0:
+        return name in _WANTED
+    if depth == 1:
+        return name in ("Properties70", "Model", "AnimationStack", "C", "Take")
+    return name in ("Properties70", "P", "LocalTime")
+
+
+def scan_fbx(path: str | Path) -> FbxInfo:
+    path = Path(path)
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(27)
+        if not head.startswith(MAGIC):
+            raise FormatError("not a binary FBX (ASCII FBX is not supported: re-export it as binary FBX)",
+                              where=str(path))
+        version = struct.unpack("<I", head[23:27])[0]
+        r = _Reader(f, size, str(path))
+        r.read_bytes = 27
+        wide = version >= 7500
+        top = []
+        while f.tell() < size - (25 if wide else 13):
+            node = r.node(wide, size, 0, _descend)
+            if node is None:
+                break
+            top.append(node)
+    sections = {n.name: n for n in top}
+    return _info(version, sections, r.read_bytes)
+
+
+def _properties70(node: _Node | None) -> dict[str, list]:
+    out = {}
+    p70 = node.child("Properties70") if node else None
+    for p in p70.children if p70 else []:
+        if p.name == "P" and p.props and isinstance(p.props[0], str):
+            out[p.props[0]] = p.props[4:]
+    return out
+
+
+def _object_name(props) -> str:
+    raw = props[1] if len(props) > 1 and isinstance(props[1], str) else ""
+    return raw.split("\x00\x01")[0]
+
+
+def _info(version: int, sections: dict[str, _Node], read_bytes: int) -> FbxInfo:
+    settings = _properties70(sections.get("GlobalSettings"))
+    mode = (settings.get("TimeMode") or [0])[0]
+    fps = _TIME_MODES.get(mode)
+    if mode == 14 or fps is None:
+        custom = (settings.get("CustomFrameRate") or [None])[0]
+        fps = float(custom) if isinstance(custom, (int, float)) and custom > 0 else fps
+    unit = (settings.get("UnitScaleFactor") or [1.0])[0]
+    bones, stacks = {}, []
+    objects = sections.get("Objects")
+    for obj in objects.children if objects else []:
+        if obj.name == "Model" and len(obj.props) > 2 and obj.props[2] == "LimbNode":
+            bones[obj.props[0]] = _object_name(obj.props)
+        elif obj.name == "AnimationStack" and obj.props:
+            p = _properties70(obj)
+            start = (p.get("LocalStart") or [0])[0]
+            stop = (p.get("LocalStop") or [0])[0]
+            stacks.append(FbxTake(_object_name(obj.props), start / KTIME_PER_SECOND, stop / KTIME_PER_SECOND))
+    parents = {}
+    conns = sections.get("Connections")
+    for c in conns.children if conns else []:
+        if c.name == "C" and len(c.props) >= 3 and c.props[0] == "OO" and c.props[1] in bones:
+            # a bone is also the child of its skin clusters: the parent that is a bone wins
+            if c.props[2] in bones or c.props[1] not in parents:
+                parents[c.props[1]] = c.props[2]
+    takes = stacks or _takes_section(sections.get("Takes"))
+    return FbxInfo(version, fps, float(unit) if isinstance(unit, (int, float)) else 1.0, takes, bones, parents,
+                   read_bytes)
+
+
+def _takes_section(node: _Node | None) -> list[FbxTake]:
+    out = []
+    for take in node.children if node else []:
+        if take.name != "Take" or not take.props:
+            continue
+        local = take.child("LocalTime")
+        start, stop = (local.props[:2] if local and len(local.props) >= 2 else (0, 0))
+        out.append(FbxTake(str(take.props[0]), start / KTIME_PER_SECOND, stop / KTIME_PER_SECOND))
+    return out
