@@ -11,7 +11,7 @@ COPY api_schema api_schema
 COPY lifecycle lifecycle
 COPY service service
 COPY worker worker
-RUN python -m venv /opt/venv && /opt/venv/bin/pip install .
+RUN python -m venv /opt/venv && /opt/venv/bin/pip install '.[fbx]'
 
 FROM python:3.11-slim
 RUN useradd --create-home --uid 10001 handsplice && mkdir /data && chown handsplice /data

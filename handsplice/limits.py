@@ -120,18 +120,34 @@ class WorkEstimate:
 # ---------------------------------------------------------------- summaries
 
 
-def summarize(path: str | Path, limits: Limits | None = None) -> ClipSummary:
+def summarize(path: str | Path, limits: Limits | None = None, take: str | None = None) -> ClipSummary:
     """Header facts and row count of a motion file, without parsing the rows. Work is bounded:
     at most `limits.max_header_bytes` are read looking for the header's end, and the rows are
     counted a chunk at a time with numpy. Raises the reader's typed errors (BVHError) or
-    LimitExceeded for an overlong header."""
+    LimitExceeded for an overlong header. `take`: the FBX/USD take to measure (see
+    handsplice.motion.formats.choose_take; BVH has one)."""
     limits = limits or Limits.from_env()
-    return _SUMMARIZERS[_format_of(path)](Path(path), limits)
+    fmt = _format_of(path)
+    if fmt == "bvh":
+        return _summarize_bvh(Path(path), limits)
+    return _summarize_transforms(Path(path), take)
 
 
 def _format_of(path) -> str:
-    """The file's format. BVH only so far; other readers register in _SUMMARIZERS."""
-    return "bvh"
+    """The file's format, from its first bytes (handsplice.motion.formats.detect)."""
+    from handsplice.motion.formats import detect
+
+    return detect(path)
+
+
+def _summarize_transforms(path: Path, take: str | None) -> ClipSummary:
+    """FBX (a scan of the node tree, no Blender) and USD (the stage's skeleton and time range)."""
+    from handsplice.motion.formats import check_header
+
+    h = check_header(path, take)
+    return ClipSummary(frames=h.n_frames, frame_time=h.frame_time, joints=len(h.joints), depth=h.depth,
+                       header_bytes=h.header_bytes, format=h.format, channels=6 * len(h.joints),
+                       file_bytes=path.stat().st_size)
 
 
 def _summarize_bvh(path: Path, limits: Limits) -> ClipSummary:
@@ -151,9 +167,6 @@ def _summarize_bvh(path: Path, limits: Limits) -> ClipSummary:
     return ClipSummary(frames=frames, frame_time=header.frame_time, joints=len(header.joints),
                        depth=max(joint_depths([j.parent for j in header.joints]), default=-1) + 1, header_bytes=header_bytes,
                        format="bvh", channels=header.n_channels, file_bytes=file_bytes)
-
-
-_SUMMARIZERS = {"bvh": _summarize_bvh}
 
 
 # ---------------------------------------------------------------- the estimate
@@ -269,11 +282,16 @@ def check(estimate: WorkEstimate, limits: Limits | None = None) -> None:
                         where="alignment")
 
 
+def _option(options, name: str):
+    return options.get(name) if isinstance(options, dict) else getattr(options, name, None)
+
+
 def check_files(body_path, hand_path, options: dict | None = None, limits: Limits | None = None) -> WorkEstimate:
     """summarize both files, check_clips, estimate, check: the whole refusal, before any row is
     parsed. Returns the estimate."""
     limits = limits or Limits.from_env()
-    body, hand = summarize(body_path, limits), summarize(hand_path, limits)
+    body = summarize(body_path, limits, _option(options, "body_take"))
+    hand = summarize(hand_path, limits, _option(options, "hand_take"))
     check_clips(body, hand, limits)
     work = estimate(body, hand, options)
     check(work, limits)

@@ -23,7 +23,7 @@ from handsplice.align.two_pass import Alignment, Settings, TimeConstraints, alig
 from handsplice.errors import ConstraintError, JointRoleError, OptionsError
 from handsplice.limits import check_files
 from handsplice.motion import Motion
-from handsplice.motion.formats import check_header, read_clips
+from handsplice.motion.formats import check_header, output_format, read_clips
 from handsplice.motion.kinematics import forward_kinematics
 from handsplice.motion.roles import ArmRoles, find_arm, find_torso, sides_present
 from handsplice.splice.splice import splice_hand
@@ -43,6 +43,7 @@ class SpliceResult:
     time_constraints: TimeConstraints | None = None
     formats: dict[str, str] = field(default_factory=dict)  # 'body' / 'hand' -> the file's format
     start_s: dict[str, float | None] = field(default_factory=dict)  # each take's start time, if the file has one
+    output_format: str = "bvh"  # options.output_format, else the body file's format
 
 
 def _validated(model, value, error, where: str):
@@ -156,7 +157,7 @@ def _with_where(fn, clip, *args):
         raise
 
 
-def check_inputs(body_path, hand_path, constraints=None, options=None) -> None:
+def check_inputs(body_path, hand_path, constraints=None, options=None) -> str:
     """The cheap checks: options, headers (format by content, takes), joint roles, constraint
     schema and ranges. Never loads Blender or reads the motion."""
     opts = parse_options(options)
@@ -167,6 +168,7 @@ def check_inputs(body_path, hand_path, constraints=None, options=None) -> None:
     _roles(opts, body, hand, _sides(opts, body, hand))
     time_constraints(cons, body_h.n_frames, 1 / body_h.frame_time, hand_h.n_frames, 1 / hand_h.frame_time,
                      opts.endpoints == "open")
+    return output_format(opts.output_format, body_h.format)
 
 
 def settings_for(options: SpliceOptions) -> Settings:
@@ -341,6 +343,7 @@ def splice_files(body_path, hand_path, constraints=None, options=None,
     read_s = time.perf_counter() - started
     result = splice_motions(body.motion, hand.motion, constraints, opts, progress, (body.start_s, hand.start_s))
     result.formats = {"body": body.format, "hand": hand.format}
+    result.output_format = output_format(opts.output_format, body.format)
     result.timings = {"read": read_s, **result.timings}
     result.alignment["timings_s"] = {k: round(v, 4) for k, v in result.timings.items()}
     return result

@@ -18,6 +18,7 @@ from api_schema.constraints import Constraints
 from api_schema.jobs import Health, Job, JobList, JobListLinks, JobState, Report, ReportPlot
 from api_schema.options import SpliceOptions
 from handsplice.errors import ConstraintError, HandspliceError, LimitExceeded, OptionsError
+from handsplice.motion import formats
 from lifecycle import jobs
 from lifecycle.records import JobRecord
 from lifecycle.storage import iter_blob, local_file
@@ -57,9 +58,9 @@ def safe_filename(name: str, fallback: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or fallback
 
 
-def result_filename(body_filename: str) -> str:
+def result_filename(body_filename: str, fmt: str = "bvh") -> str:
     stem = body_filename.rsplit(".", 1)[0] if "." in body_filename else body_filename
-    return f"{safe_filename(stem, 'body')}_spliced.bvh"
+    return formats.result_name(safe_filename(stem, "body"), fmt)
 
 
 # ---------------------------------------------------------------- submitting
@@ -187,12 +188,12 @@ def _check_and_enqueue(c: Ctx, job_id: str, upload, constraints, options, metada
         labels = {str(bp): (f"body '{body.filename}'", "body"), str(hp): (f"hand '{hand.filename}'", "hand")}
         try:
             check_files(bp, hp, options)  # the core's work estimate: headers and row counts only, bounded
-            check_inputs(bp, hp, constraints, options)
+            out_format = check_inputs(bp, hp, constraints, options)
         except HandspliceError as e:
             raise _bad_input(e, labels)
     if idem:
         _claim(c, idem, job_id)
-    rec = JobRecord(id=job_id, body=body, hand=hand, result_filename=result_filename(body.filename),
+    rec = JobRecord(id=job_id, body=body, hand=hand, result_filename=result_filename(body.filename, out_format),
                     metadata=metadata, options=options, constraints=constraints,
                     parent_job=parent.id if parent else None, notify=notify, tenant=who.tenant)
     jobs.enqueue(c.settings, c.conn, c.records, rec)
@@ -352,7 +353,8 @@ FILE = {"description": "The file.", "content": {"application/octet-stream": {}}}
         summary="Download the spliced BVH")
 def get_result(job_id: str, c: C, who: P):
     rec = _finished(c, job_id, who)
-    return _download(c, jobs.RESULT_KEY.format(id=job_id), "application/octet-stream", rec.result_filename, job_id)
+    return _download(c, jobs.RESULT_KEY.format(id=job_id), formats.media_type(rec.result_filename),
+                     rec.result_filename, job_id)
 
 
 @v1.get("/jobs/{job_id}/inputs/{part}", responses={**responses("job_not_found", "inputs_missing"), 200: FILE}, response_class=StreamingResponse,
@@ -369,7 +371,7 @@ def get_input(job_id: str, part: Literal["body", "hand"], c: C, who: P):
         "content": {"application/json": {}}}}, response_class=StreamingResponse, summary="Download the alignment")
 def get_alignment(job_id: str, c: C, who: P):
     rec = _finished(c, job_id, who)
-    name = rec.result_filename.removesuffix("_spliced.bvh") + "_alignment.json"
+    name = rec.result_filename.rsplit("_spliced.", 1)[0] + "_alignment.json"
     return _download(c, jobs.ALIGNMENT_KEY.format(id=job_id), "application/json", name, job_id)
 
 

@@ -60,7 +60,7 @@ def _costs(alignment: dict) -> dict:
 
 
 def run_splice(job_id: str) -> dict:
-    from handsplice.motion.bvh import write_bvh
+    from handsplice.motion.formats import SUFFIX, write_motion
     from handsplice.pipeline import splice_files
     from handsplice.report import render_report
 
@@ -86,8 +86,8 @@ def run_splice(job_id: str) -> dict:
     progress("store", 1.0)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="handsplice-") as tmp:
-        out = Path(tmp) / "result.bvh"
-        write_bvh(result.motion, out)
+        out = Path(tmp) / f"result{SUFFIX[result.output_format]}"
+        write_motion(result.motion, out, result.output_format, start_s=result.start_s.get("body"))
         with open(out, "rb") as f:
             store.put(RESULT_KEY.format(**ids), f)
     store.put(ALIGNMENT_KEY.format(**ids), json.dumps(result.alignment).encode())

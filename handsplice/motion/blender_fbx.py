@@ -32,6 +32,21 @@ def _channelbag(action, slot):
     return anim_utils.action_get_channelbag_for_slot(action, slot)
 
 
+def _key_frames(bag, frames: np.ndarray) -> np.ndarray:
+    """The keys' own frames when a curve is keyed on every frame of the take (baked mocap):
+    frames computed from the rate can miss them by float32 rounding of Blender's fps_base,
+    and a fast joint then reads a blend of two keys."""
+    for fc in bag.fcurves if bag is not None else []:
+        if len(fc.keyframe_points) >= len(frames):
+            keys = np.empty(2 * len(fc.keyframe_points))
+            fc.keyframe_points.foreach_get("co", keys)
+            x = keys[0::2]
+            start = int(np.argmin(np.abs(x - frames[0])))
+            if start + len(frames) <= len(x) and np.abs(x[start:start + len(frames)] - frames).max() < 0.01:
+                return x[start:start + len(frames)]
+    return frames
+
+
 def read_job(job: dict) -> dict:
     import bpy
 
@@ -66,10 +81,13 @@ def read_job(job: dict) -> dict:
     loc = np.zeros((len(frames), len(bones), 3))
     quat = np.tile([1.0, 0.0, 0.0, 0.0], (len(frames), len(bones), 1))
     euler = np.zeros((len(frames), len(bones), 3))
+    bag = None
     if action is not None:
         slot = action.slots[0] if len(action.slots) else None
         bag = _channelbag(action, slot) if slot is not None else None
-        for fc in bag.fcurves if bag is not None else []:
+    frames = _key_frames(bag, frames)
+    if bag is not None:
+        for fc in bag.fcurves:
             path = fc.data_path
             if not path.startswith('pose.bones["'):
                 continue

@@ -134,6 +134,9 @@ def _motion_from_armature(res: dict, frame_time: float, name: str) -> Motion:
     names = custom.get("names") if custom.get("names") and len(custom["names"]) == n else res["names"]
     layouts = custom.get("channels") if custom.get("channels") and len(custom["channels"]) == n else None
     end_sites = custom.get("end_sites") if layouts is not None else None
+    exact = custom.get("frame_time")  # Blender keeps the rate as float32: ours carry the exact one
+    if isinstance(exact, float) and abs(exact - frame_time) <= 1e-6 * frame_time:
+        frame_time = exact
     quats = Rotation.from_matrix(rot_out.reshape(-1, 3, 3)).as_quat().reshape(n_frames, n, 4)
     return motion_from_transforms(names, parents, offsets_out, quats, trans_out, frame_time, layouts, end_sites,
                                   name=name)
@@ -151,7 +154,8 @@ def write_fbx_many(items: list[tuple[Motion, Path, str | None, float | None]]) -
             quat = local_rotations(motion)[..., [3, 0, 1, 2]]
             loc = local_translations(motion) - offsets
             np.savez(npz, heads=rest_positions(motion), quat=quat, loc=loc)
-            custom = {"names": [j.name for j in motion.joints], "channels": [j.channels for j in motion.joints],
+            custom = {"frame_time": motion.frame_time,
+                      "names": [j.name for j in motion.joints], "channels": [j.channels for j in motion.joints],
                       "end_sites": [None if j.end_site is None else [float(v) for v in j.end_site]
                                     for j in motion.joints]}
             meta = {"names": [_bone_name(j.name) for j in motion.joints],

@@ -70,7 +70,8 @@ class Clip:
 
 
 def detect(path: str | Path) -> str:
-    """'bvh' | 'fbx' | 'usd' (usdc) | 'usda' | 'usdz', from the first bytes; FormatError otherwise."""
+    """'bvh' | 'fbx' | 'usd' (usdc) | 'usda' | 'usdz', from the first bytes. Anything else is
+    handed to the BVH parser, whose error names the line at fault (code bvh_invalid)."""
     path = Path(path)
     try:
         with open(path, "rb") as f:
@@ -85,14 +86,11 @@ def detect(path: str | Path) -> str:
         return "usda"
     if head.startswith(b"PK\x03\x04"):
         return _usdz_or_refuse(path)
-    text = head.decode("latin-1").lstrip("\ufeff\xef\xbb\xbf \t\r\n")
-    if text[:9].upper() == "HIERARCHY":
-        return "bvh"
-    if text.startswith("; FBX") or "FBXHeaderExtension:" in text:
+    text = head.decode("latin-1")
+    if text.lstrip("\ufeff\xef\xbb\xbf \t\r\n").startswith("; FBX") or "FBXHeaderExtension:" in text:
         raise FormatError("ASCII FBX is not supported: export the take as binary FBX", code="format_unsupported",
                           where=str(path))
-    raise FormatError("not a motion file handsplice reads (BVH, binary FBX, or USD: usda/usdc/usdz), "
-                      "judged by its first bytes", code="format_unknown", where=str(path))
+    return "bvh"  # BVH, or nothing handsplice reads: the BVH parser says where and why
 
 
 def _usdz_or_refuse(path: Path) -> str:
@@ -119,6 +117,15 @@ def format_for_path(path: str | Path) -> str:
 def output_format(requested: str | None, body_format: str) -> str:
     """The output format: the one asked for, else the body's own."""
     return requested or body_format
+
+
+def result_name(stem: str, fmt: str) -> str:
+    return f"{stem}_spliced{SUFFIX[fmt]}"
+
+
+def media_type(filename: str) -> str:
+    """Content-Type of a result file, from the extension its format gave it."""
+    return MEDIA_TYPES.get(EXTENSIONS.get(Path(filename).suffix.lower(), "bvh"), "application/octet-stream")
 
 
 # ---------------------------------------------------------------- takes
@@ -293,6 +300,6 @@ def write_motion(motion: Motion, path: str | Path, fmt: str | None = None, start
         wanted = {"usd": (".usd", ".usdc"), "usda": (".usda",), "usdz": (".usdz",)}[fmt]
         if target.suffix.lower() not in wanted:  # pxr picks the layer kind from the extension
             raise FormatError(f"a {fmt} file needs the extension {wanted[0]}", where=str(path))
-        write_usd(motion, target, start_time_code=round((start_s or 0.0) * motion.fps))
+        write_usd(motion, target, start_time_code=(start_s or 0.0) * motion.fps)
     else:
         raise FormatError(f"unknown output format {fmt!r}: use one of {', '.join(FORMATS)}", code="format_unknown")

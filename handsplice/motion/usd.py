@@ -14,6 +14,8 @@ joint and positions on the root and on joints whose translation moves."""
 from __future__ import annotations
 
 import json
+import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,16 +35,34 @@ class UsdTake:
     fps: float  # timeCodesPerSecond
 
 
-def _open(path: str | Path):
+_KINDS = {b"PXR-USDC": ".usdc", b"#usda": ".usda", b"PK\x03\x04": ".usdz"}
+
+
+@contextmanager
+def _opened(path: str | Path):
+    """The stage in `path`, whatever the file is called: pxr picks the reader by extension, so a
+    file stored under another name (an upload kept as body.bvh) is opened through a link with
+    the extension its first bytes call for."""
     from pxr import Usd
 
-    try:
-        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadNone)
-    except Exception as e:  # pxr raises Tf.ErrorException for unreadable layers
-        raise FormatError(f"not a readable USD stage: {str(e).strip().splitlines()[-1]}", where=str(path)) from None
-    if stage is None:
-        raise FormatError("not a readable USD stage", where=str(path))
-    return stage
+    path = Path(path)
+    with open(path, "rb") as f:
+        head = f.read(8)
+    suffix = next((ext for magic, ext in _KINDS.items() if head.startswith(magic)), path.suffix)
+    with tempfile.TemporaryDirectory(prefix="handsplice-usd-") as tmp:
+        target = path
+        if path.suffix.lower() != suffix:
+            target = Path(tmp) / f"clip{suffix}"
+            target.symlink_to(path.resolve())
+        try:
+            stage = Usd.Stage.Open(str(target), Usd.Stage.LoadNone)
+        except Exception as e:  # pxr raises Tf.ErrorException for unreadable layers
+            why = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
+            raise FormatError(f"not a readable USD stage: {why.replace(str(target), path.name)}",
+                              where=str(path)) from None
+        if stage is None:
+            raise FormatError("not a readable USD stage", where=str(path))
+        yield stage
 
 
 def _animations(stage) -> list:
@@ -53,14 +73,14 @@ def _animations(stage) -> list:
 
 def usd_takes(path: str | Path) -> list[UsdTake]:
     """The stage's SkelAnimations with their time range; cheap (no per-frame reads)."""
-    stage = _open(path)
-    fps = float(stage.GetTimeCodesPerSecond())
-    out = []
-    for prim in _animations(stage):
-        times = _sample_times(prim)
-        start, end = (times[0], times[-1]) if times else (stage.GetStartTimeCode(), stage.GetEndTimeCode())
-        out.append(UsdTake(str(prim.GetPath()), float(start), float(end), fps))
-    return out
+    with _opened(path) as stage:
+        fps = float(stage.GetTimeCodesPerSecond())
+        out = []
+        for prim in _animations(stage):
+            times = _sample_times(prim)
+            start, end = (times[0], times[-1]) if times else (stage.GetStartTimeCode(), stage.GetEndTimeCode())
+            out.append(UsdTake(str(prim.GetPath()), float(start), float(end), fps))
+        return out
 
 
 def _sample_times(anim_prim) -> list[float]:
@@ -89,19 +109,22 @@ def _skeleton_for(stage, anim_prim):
 
 def skeleton_joints(path: str | Path, take: str) -> tuple[list[str], list[int]]:
     """Joint names and parents of the Skeleton that plays `take` (no animation read)."""
-    stage = _open(path)
-    prim = stage.GetPrimAtPath(take)
-    skel = _skeleton_for(stage, prim)
-    joints = [str(t) for t in skel.GetJointsAttr().Get() or []]
-    names = [str(n) for n in (skel.GetJointNamesAttr().Get() or [])] or [j.rsplit("/", 1)[-1] for j in joints]
-    return names, _parents(joints, str(path))
+    with _opened(path) as stage:
+        skel = _skeleton_for(stage, stage.GetPrimAtPath(take))
+        joints = [str(t) for t in skel.GetJointsAttr().Get() or []]
+        names = [str(n) for n in (skel.GetJointNamesAttr().Get() or [])] or [j.rsplit("/", 1)[-1] for j in joints]
+        return names, _parents(joints, str(path))
 
 
 def read_usd(path: str | Path, take: str | None = None) -> tuple[Motion, UsdTake]:
     """The take's motion (a take name from usd_takes; None when the stage has one)."""
+    with _opened(path) as stage:
+        return _read_stage(stage, path, take)
+
+
+def _read_stage(stage, path, take):
     from pxr import Gf, UsdSkel
 
-    stage = _open(path)
     anims = _animations(stage)
     if not anims:
         raise FormatError("the stage has no SkelAnimation", where=str(path))
