@@ -36,8 +36,14 @@ _HAND_WORDS = ("hand", "wrist")
 _NOT_FINGER = ("twist", "roll", "prop", "weapon", "attach")
 _PART_PREFIXES = _HAND_WORDS + _ARM_WORDS + tuple(_FINGER_WORDS) + _GENERIC_FINGER + ("fore", "upper", "lower")
 # Anatomical joint codes (ManipNet THUMB_CMC_FE, INDEX_PIP_FE): segment numbers from 1.
-_THUMB_CODES = {"cmc": 1, "mcp": 2, "ip": 3}
-_FINGER_CODES = {"mcp": 1, "pip": 2, "dip": 3}
+_THUMB_CODES = {"cmc": 1, "mcp": 2, "ip": 3, "tip": 4}
+_FINGER_CODES = {"mcp": 1, "pip": 2, "dip": 3, "tip": 4}
+# Glove tools' hand rigs, beside the conventions above (HumanIK 'LeftHandIndex1', anatomical codes):
+#   Manus Core     'L_Thumb_CMC' .. 'L_Thumb_TIP', 'L_Index_MCP' .. 'L_Index_TIP'   (codes, plus TIP)
+#   StretchSense   Hand Engine's HumanIK names 'LeftHandThumb1' .. 'LeftHandPinky4' (digits)
+#   Rokoko         'LeftFinger1Metacarpal', 'LeftFinger1Proximal' .. 'LeftFinger5Tip': Finger1 is the
+#                  thumb (not 3ds Max's index), the segment is a word
+_SEGMENT_WORDS = {"metacarpal": 1, "proximal": 2, "medial": 3, "intermediate": 3, "middle": 3, "distal": 4, "tip": 5}
 _WORD = re.compile(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+|\d+")
 
 
@@ -76,13 +82,16 @@ def _parse_name(name: str) -> _Name:
 def finger_label(name: str) -> tuple[str, int] | None:
     """('index', 2) for 'LeftHandIndex2', 'rindex2', 'INDEX_PIP_FE', 'index_02_l'; None when the
     name names no finger (e.g. CMU 'LFingers'). The segment comes from the name (trailing digits,
-    anatomical codes, 3ds Max 'Finger12' = index segment 3); 1 when the name does not say."""
+    anatomical codes, 3ds Max 'Finger12' = index segment 3, Rokoko 'Finger1Proximal' = thumb
+    segment 2); 1 when the name does not say."""
     words = _parse_name(name).words
     finger = None
     for k, w in enumerate(words):
         finger = next((f for key, f in _FINGER_WORDS.items() if w.startswith(key)), None)
         if finger:
             break
+        if w == "finger" and k + 2 < len(words) and words[k + 1] in "12345" and words[k + 2] in _SEGMENT_WORDS:
+            return FINGERS[int(words[k + 1]) - 1], _SEGMENT_WORDS[words[k + 2]]  # Rokoko Finger1Proximal
         if w == "finger" and k + 1 < len(words) and words[k + 1].isdigit():  # biped Finger0..4
             digits = words[k + 1]
             if int(digits[0]) < 5:
