@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from handsplice.errors import FormatError, TakeError
-from handsplice.motion.skeleton import Joint, Motion
+from handsplice.motion.skeleton import Joint, Motion, joint_depths
 
 FORMATS = ("bvh", "fbx", "usd", "usda", "usdz")  # output formats; 'usd' is binary usdc
 EXTENSIONS = {".bvh": "bvh", ".fbx": "fbx", ".usd": "usd", ".usdc": "usd", ".usda": "usda", ".usdz": "usdz"}
@@ -170,10 +170,8 @@ def check_header(path: str | Path, take: str | None = None, where: str | None = 
 
 
 def _depth(joints: list[Joint]) -> int:
-    depth: list[int] = []
-    for j in joints:
-        depth.append(1 + (depth[j.parent] if 0 <= j.parent < len(depth) else 0))
-    return max(depth, default=0)
+    """Joints on the longest root-to-leaf chain (as handsplice.limits counts them)."""
+    return max(joint_depths([j.parent for j in joints]), default=-1) + 1
 
 
 def _bvh_header_bytes(path: Path) -> int:
