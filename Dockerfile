@@ -14,6 +14,9 @@ COPY worker worker
 RUN python -m venv /opt/venv && /opt/venv/bin/pip install '.[fbx]'
 
 FROM python:3.11-slim
+# The X11/GL client libraries Blender's Python module (bpy, the fbx extra) links against; it runs headless.
+RUN apt-get update && apt-get install -y --no-install-recommends libgl1 libsm6 libx11-6 libxext6 libxfixes3 \
+        libxi6 libxkbcommon0 libxrender1 && rm -rf /var/lib/apt/lists/*
 RUN useradd --create-home --uid 10001 handsplice && mkdir /data && chown handsplice /data
 COPY --from=build /opt/venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH \
