@@ -297,8 +297,11 @@ def alignment_document(body, hand, sides, hand_times, warps, opts, cons, timings
     (`confidence`, and the `low_confidence` stretches worth a look), plus the pass costs."""
     first = hand_times[sides[0]]
     # one warp: its confidence; one per side: the lower of the two at each frame
-    confidence = np.fmin.reduce([w.confidence for w in warps.values()]) if len(warps) > 1 else \
-        next(iter(warps.values())).confidence
+    if not warps:  # timecode=trust: no DTW ran, so no confidence to give
+        confidence = np.full(body.n_frames, np.nan)
+    else:
+        confidence = np.fmin.reduce([w.confidence for w in warps.values()]) if len(warps) > 1 else \
+            next(iter(warps.values())).confidence
     confidence = np.round(confidence, 3)  # as written, so the flagged stretches match the numbers
     doc = {
         "body": {"name": body.name, "frames": body.n_frames, "fps": body.fps},
@@ -308,7 +311,7 @@ def alignment_document(body, hand, sides, hand_times, warps, opts, cons, timings
         "body_frame_time": [round(k / body.fps, 6) for k in range(body.n_frames)],
         "hand_frame_time": _nullable(first, 6),
         "confidence": _nullable(confidence, 3),
-        "low_confidence": low_confidence_stretches(confidence, body.fps),
+        "low_confidence": low_confidence_stretches(confidence, body.fps) if warps else [],
         "warps": {},
         "options": opts.model_dump(exclude_none=True),
         "constraints": cons.model_dump(exclude_none=True),

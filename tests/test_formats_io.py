@@ -335,6 +335,7 @@ def test_timecode_offset_reported_and_trust_follows_the_line(sources):
     np.testing.assert_allclose(got[inside], expected[inside], atol=1e-3)
     assert np.isnan(got[~inside]).all()
     assert tc["departures"] == []
+    assert trusted.alignment["confidence"] == [None] * body.n_frames and trusted.alignment["low_confidence"] == []
 
     prior = splice_motions(body, hand, options={"side": "right"}, start_s=starts)
     doc = prior.alignment["timecode"]
