@@ -53,6 +53,14 @@ class BlobStore(Protocol):
         """Raise OSError unless the store can be written right now."""
 
 
+def check_key(key: str) -> str:
+    """`key` if it is a valid blob key: '/'-separated names, none empty, '.', '..' or hidden
+    (hidden names are writes in progress and probes); else ValueError."""
+    if not key or any(p in ("", ".", "..") or p.startswith(".") for p in key.split("/")):
+        raise ValueError(f"bad blob key {key!r}")
+    return key
+
+
 def _fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
     try:
@@ -71,10 +79,7 @@ class LocalStore:
 
     def path(self, key: str) -> Path:
         """Where `key` lives (local stores only; see `local_file`)."""
-        parts = key.split("/")
-        if not key or any(p in ("", ".", "..") or p.startswith(".") for p in parts):
-            raise ValueError(f"bad blob key {key!r}")
-        return self.root.joinpath(*parts)
+        return self.root.joinpath(*check_key(key).split("/"))
 
     @contextmanager
     def writer(self, key: str) -> Iterator[BinaryIO]:
@@ -130,6 +135,28 @@ class LocalStore:
                 continue
             yield BlobInfo(p.relative_to(self.root).as_posix(), st.st_size, st.st_mtime)
 
+    def sweep(self, older_than_s: float) -> int:
+        """Remove what interrupted writes left (a killed process never reaches the writer's
+        cleanup): hidden temporary files older than `older_than_s`, then empty folders as old. Returns
+        the number of files removed. Local stores only (S3 aborts stale multipart uploads itself)."""
+        cutoff, removed = time.time() - older_than_s, 0
+        for d, dirs, names in os.walk(self.root, topdown=False):
+            for name in names:
+                p = Path(d) / name
+                try:
+                    if name.startswith(".") and name.endswith(".part") and p.stat().st_mtime < cutoff:
+                        p.unlink()
+                        removed += 1
+                except FileNotFoundError:
+                    pass
+            if Path(d) != self.root:
+                try:
+                    if Path(d).stat().st_mtime < cutoff:  # not one a writer just made
+                        Path(d).rmdir()  # only if empty
+                except OSError:
+                    pass
+        return removed
+
     def check(self) -> None:
         probe = self.root / f".probe-{os.getpid()}-{time.monotonic_ns()}"
         probe.write_bytes(b"ok")
@@ -137,6 +164,12 @@ class LocalStore:
 
 
 def make_store(settings) -> BlobStore:
+    """The S3 store if HANDSPLICE_STORAGE_URL names one (API and workers on separate machines),
+    else the local folder under HANDSPLICE_DATA_DIR."""
+    if settings.storage_url:
+        from lifecycle.s3_store import S3Store  # boto3 only when used
+
+        return S3Store.from_url(settings.storage_url)
     return LocalStore(settings.data_dir / "blobs")
 
 

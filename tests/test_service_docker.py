@@ -46,8 +46,8 @@ def run_help(cmd: list[str]) -> subprocess.CompletedProcess:
 
 def test_every_command_runs():
     for cmd in commands():
-        if cmd[0] in ("redis-server", "redis-cli"):
-            continue  # the official Redis image's own
+        if cmd[0] in ("redis-server", "redis-cli", "wget"):
+            continue  # the official Redis and SeaweedFS images' own (tests/test_s3_store.py checks the latter)
         if cmd[:2] == ["python", "-c"]:
             paths = re.findall(r"http://127\.0\.0\.1:8000(/\w+)", cmd[2])
             from service.app import create_app
@@ -87,6 +87,15 @@ def test_compose_scales_workers_and_shares_storage():
 @pytest.mark.skipif(shutil.which("docker-compose") is None,
                     reason="docker-compose not installed (Debian: apt-get install docker-compose)")
 def test_docker_compose_accepts_the_file():
-    out = subprocess.run(["docker-compose", "-f", str(REPO / "docker-compose.yml"), "config", "-q"],
-                         capture_output=True, text=True, timeout=60)
+    import os
+
+    def config(**env):
+        clean = {k: v for k, v in os.environ.items() if k != "REDIS_PASSWORD"}
+        return subprocess.run(["docker-compose", "-f", str(REPO / "docker-compose.yml"), "config"],
+                              capture_output=True, text=True, timeout=60, env={**clean, **env}, cwd="/")
+
+    out = config(REDIS_PASSWORD="s3cret-for-the-test")
     assert out.returncode == 0, out.stderr
+    assert "redis://:s3cret-for-the-test@redis:6379/0" in out.stdout and "--requirepass" in out.stdout
+    refused = config()  # no password: compose refuses rather than start an open Redis
+    assert refused.returncode != 0 and "REDIS_PASSWORD" in refused.stderr
