@@ -112,7 +112,7 @@ def _discard(store: BlobStore, prefix: str) -> None:
 
 
 def _splice(settings: LifecycleSettings, records: Records, store: BlobStore, rec: JobRecord, token: str, fail) -> dict:
-    from handsplice.motion.bvh import write_bvh
+    from handsplice.motion.formats import SUFFIX, write_motion
     from handsplice.pipeline import splice_files
     from handsplice.report import render_report
 
@@ -131,8 +131,8 @@ def _splice(settings: LifecycleSettings, records: Records, store: BlobStore, rec
     t0 = time.perf_counter()
     prefix = output_prefix(job_id, token)
     with tempfile.TemporaryDirectory(prefix="handsplice-") as tmp:
-        out = Path(tmp) / "result.bvh"
-        write_bvh(result.motion, out)
+        out = Path(tmp) / f"result{SUFFIX[result.output_format]}"
+        write_motion(result.motion, out, result.output_format, start_s=result.start_s.get("body"))
         with open(out, "rb") as f:
             store.put(f"{prefix}/result.bvh", f)
     store.put(f"{prefix}/alignment.json", json.dumps(result.alignment).encode())
