@@ -24,6 +24,7 @@ import httpx
 import psutil
 import pytest
 import redis
+from rq.job import Job
 
 from conftest import REPO, free_port, service_env, stop, wait_until
 from handsplice.motion.bvh import read_bvh
@@ -441,4 +442,7 @@ def test_two_workers_given_one_job_run_it_once(healthy, mocap_dir, tmp_path):
         done = settle(c, job["id"], tmp_path)
     assert done["status"] == "succeeded" and done["attempts"] == 1, done
     wait_until(lambda: twin.get_status(refresh=True) == "finished", 30, "the twin delivery to end")
-    assert twin.return_value() == {"skipped": True}
+    # either delivery may win the race for the attempt; the other must have stood down
+    first = Job.fetch(jobs.rq_id(rec.id, rec.attempt), connection=conn)
+    wait_until(lambda: first.get_status(refresh=True) == "finished", 30, "the first delivery to end")
+    assert sorted([twin.return_value() == {"skipped": True}, first.return_value() == {"skipped": True}]) == [False, True]

@@ -88,7 +88,7 @@ def hooked(redis_url, tmp_path_factory):
     """`handsplice serve --workers 1` on the test Redis: API, one splice worker, one webhook worker."""
     root = tmp_path_factory.mktemp("hooked")
     env = service_env(redis_url, root / "data", f"hs-hooks-{uuid.uuid4().hex[:8]}", retries=0,
-                      webhook_secret=SECRET, webhook_allow_hosts="127.0.0.1", webhook_backoff_s="[1]",
+                      webhook_secret=SECRET, webhook_allow_hosts="127.0.0.1", webhook_backoff_s="[2]",
                       webhook_retry_for_s=60, webhook_timeout_s=TIMEOUT_S)
     port = free_port()
     log = open(root / "serve.log", "wb")
@@ -140,7 +140,8 @@ def test_signed_delivery_retried_after_a_500_with_the_same_id(hooked, receiver, 
 
     first, second = Receiver.requests("/flaky")
     assert first["headers"]["webhook-id"] == second["headers"]["webhook-id"] == delivery["webhook_id"]
-    assert second["at"] - first["at"] >= 0.9  # the backoff
+    # the 2 s backoff; RQ schedules in whole seconds, so the retry may come up to a second early
+    assert second["at"] - first["at"] >= 1.0
     verifier = Webhook(SECRET)
     for r in (first, second):
         assert r["headers"]["content-type"] == "application/json"
