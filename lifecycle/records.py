@@ -258,9 +258,6 @@ class Records:
     def stored_bytes(self, tenant: str | None) -> int:
         return tenancy.stored_bytes(self.conn, self.ns, tenant)
 
-    def active_ids(self) -> list[str]:
-        return [i.decode() for s in ACTIVE_STATES for i in self.conn.zrange(self._by_status(s), 0, -1)]
-
     def expired_ids(self, at: float | None = None) -> list[str]:
         """Terminal jobs that ended more than retention_s before `at` (default: now)."""
         cutoff = (time.time() if at is None else at) - self.retention_s

@@ -23,7 +23,7 @@ import boto3
 from botocore.config import Config
 from botocore.exceptions import BotoCoreError, ClientError
 
-from lifecycle.storage import BlobInfo, check_key
+from lifecycle.storage import BlobInfo, check_key, write_all
 
 PART_SIZE = 8 * 1024 * 1024  # S3 wants >= 5 MiB for every part but the last
 MISSING = {"404", "NoSuchKey", "NotFound"}
@@ -162,11 +162,7 @@ class S3Store:
 
     def put(self, key: str, data: bytes | BinaryIO) -> None:
         with self.writer(key) as out:
-            if isinstance(data, (bytes, bytearray, memoryview)):
-                out.write(data)
-            else:
-                while chunk := data.read(self.part_size):
-                    out.write(chunk)
+            write_all(out, data, self.part_size)
 
     def open(self, key: str) -> BinaryIO:
         with _translated(f"reading {self._where(key)}"):

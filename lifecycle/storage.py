@@ -20,6 +20,14 @@ from typing import BinaryIO, Iterator, Protocol
 CHUNK = 1024 * 1024
 
 
+def write_all(out: BinaryIO, data: bytes | BinaryIO, chunk: int = CHUNK) -> None:
+    """A store's `put`: bytes in one write, a stream copied `chunk` bytes at a time."""
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        out.write(data)
+    else:
+        shutil.copyfileobj(data, out, chunk)
+
+
 @dataclass(frozen=True)
 class BlobInfo:
     key: str
@@ -99,10 +107,7 @@ class LocalStore:
 
     def put(self, key: str, data: bytes | BinaryIO) -> None:
         with self.writer(key) as out:
-            if isinstance(data, (bytes, bytearray, memoryview)):
-                out.write(data)
-            else:
-                shutil.copyfileobj(data, out, CHUNK)
+            write_all(out, data)
 
     def open(self, key: str) -> BinaryIO:
         return open(self.path(key), "rb")

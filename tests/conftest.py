@@ -104,29 +104,40 @@ class Service:
         return httpx.Client(base_url=self.url, timeout=60)
 
 
+def launch(root: Path, api_env: dict[str, str], worker_env: dict[str, str]):
+    """The API (uvicorn) and one worker as separate processes, logging into `root`."""
+    port = free_port()
+    worker = subprocess.Popen([sys.executable, "-m", "worker"], env=worker_env, cwd=REPO,
+                              stdout=open(root / "worker.log", "wb"), stderr=subprocess.STDOUT)
+    api = subprocess.Popen([sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory",
+                            "--host", "127.0.0.1", "--port", str(port)], env=api_env, cwd=REPO,
+                           stdout=open(root / "api.log", "wb"), stderr=subprocess.STDOUT)
+    return f"http://127.0.0.1:{port}", api, worker
+
+
+def wait_ready(url: str, api, worker, root: Path, what: str, ok=lambda r: r.status_code == 200) -> None:
+    """Until /readyz answers `ok`; a process that dies meanwhile fails at once, with its logs."""
+    def ready():
+        if api.poll() is not None or worker.poll() is not None:
+            raise AssertionError(f"service died; logs in {root}:\n" + (root / "api.log").read_text()[-3000:]
+                                 + (root / "worker.log").read_text()[-3000:])
+        try:
+            return ok(httpx.get(f"{url}/readyz", timeout=5))
+        except httpx.HTTPError:
+            return False
+
+    wait_until(ready, 90, what)
+
+
 @pytest.fixture(scope="session")
 def service(redis_url, tmp_path_factory) -> Service:
     """The API (uvicorn) and one worker, as separate processes, like production."""
     root = tmp_path_factory.mktemp("service")
     env = service_env(redis_url, root / "data", f"hs-test-{uuid.uuid4().hex[:8]}", retries=1, retry_backoff_s="[0]")
-    port = free_port()
-    worker = subprocess.Popen([sys.executable, "-m", "worker"], env=env, cwd=REPO,
-                              stdout=open(root / "worker.log", "wb"), stderr=subprocess.STDOUT)
-    api = subprocess.Popen([sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory",
-                            "--host", "127.0.0.1", "--port", str(port)], env=env, cwd=REPO,
-                           stdout=open(root / "api.log", "wb"), stderr=subprocess.STDOUT)
-    svc = Service(f"http://127.0.0.1:{port}", env, root / "data", api, worker, root)
+    url, api, worker = launch(root, env, env)
+    svc = Service(url, env, root / "data", api, worker, root)
     try:
-        def ready():
-            if api.poll() is not None or worker.poll() is not None:
-                raise AssertionError(f"service died; logs in {root}:\n" + (root / "api.log").read_text()[-3000:]
-                                     + (root / "worker.log").read_text()[-3000:])
-            try:
-                return httpx.get(f"{svc.url}/readyz", timeout=2).status_code == 200
-            except httpx.HTTPError:
-                return False
-
-        wait_until(ready, 90, "API and worker to be ready")
+        wait_ready(url, api, worker, root, "API and worker to be ready")
         yield svc
     finally:
         stop(api)

@@ -5,7 +5,6 @@ worker that share no disk, real clips in, the result out, memory flat for 100 MB
 from __future__ import annotations
 
 import subprocess
-import sys
 import threading
 import time
 import json
@@ -19,7 +18,7 @@ import psutil
 import pytest
 from botocore.config import Config
 
-from conftest import REPO, free_port, service_env, stop, wait_until
+from conftest import free_port, launch, service_env, stop, wait_ready
 from lifecycle.s3_store import S3Store, parse_url
 from lifecycle.settings import LifecycleSettings
 from lifecycle.storage import LocalStore, local_file, make_store
@@ -134,26 +133,11 @@ def s3_service(redis_url, s3_server, tmp_path_factory):
     extra = dict(storage_url=f"s3://{s3_server.bucket}/{prefix}", retries=1, retry_backoff_s="[0]")
     api_env = {**service_env(redis_url, root / "api-disk", queue, **extra), **s3_server.env()}
     worker_env = {**service_env(redis_url, root / "worker-disk", queue, **extra), **s3_server.env()}
-    port = free_port()
-    worker = subprocess.Popen([sys.executable, "-m", "worker"], env=worker_env, cwd=REPO,
-                              stdout=open(root / "worker.log", "wb"), stderr=subprocess.STDOUT)
-    api = subprocess.Popen([sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory",
-                            "--host", "127.0.0.1", "--port", str(port)], env=api_env, cwd=REPO,
-                           stdout=open(root / "api.log", "wb"), stderr=subprocess.STDOUT)
-    svc = S3Service(f"http://127.0.0.1:{port}", S3Store(s3_server.bucket, prefix, client=s3_server.client()),
-                    api, worker, root)
+    url, api, worker = launch(root, api_env, worker_env)
+    svc = S3Service(url, S3Store(s3_server.bucket, prefix, client=s3_server.client()), api, worker, root)
     try:
-        def ready():
-            if api.poll() is not None or worker.poll() is not None:
-                raise AssertionError(f"service died; logs in {root}:\n" + (root / "api.log").read_text()[-3000:]
-                                     + (root / "worker.log").read_text()[-3000:])
-            try:
-                r = httpx.get(f"{svc.url}/readyz", timeout=5)
-                return r.status_code == 200 and r.json()["checks"]["storage"] == "ok"
-            except httpx.HTTPError:
-                return False
-
-        wait_until(ready, 90, "API and worker on S3 to be ready")
+        wait_ready(url, api, worker, root, "API and worker on S3 to be ready",
+                   ok=lambda r: r.status_code == 200 and r.json()["checks"]["storage"] == "ok")
         yield svc
     finally:
         stop(api)
