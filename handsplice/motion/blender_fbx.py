@@ -17,6 +17,8 @@ import traceback
 
 import numpy as np
 
+from handsplice.motion import fbx_curves
+
 PROP = "handsplice"  # custom property carrying channel layouts and end sites through the FBX
 
 
@@ -100,10 +102,16 @@ def read_job(job: dict) -> dict:
                 continue
             target[:, k, fc.array_index] = [fc.evaluate(f) for f in frames]
     custom = arm.get(PROP)
+    custom = custom if isinstance(custom, str) else None
+    arrays = {"heads": heads, "rest": rest, "loc": loc, "quat": quat, "euler": euler,
+              "object": np.array([r[:] for r in arm.matrix_world], dtype=np.float64)}
+    layouts = json.loads(custom).get("channels") if custom and job.get("curves", True) else None
+    if isinstance(layouts, list) and len(layouts) == len(names):
+        exact = fbx_curves.read_exact(job["fbx"], names, [fbx_curves.fbx_order(c) for c in layouts],
+                                      np.asarray(job["times"], dtype=np.float64))
+        arrays.update({f"exact_{k}": v for k, v in (exact or {}).items()})
     return {
-        "names": names, "parents": parents, "modes": modes, "custom": custom if isinstance(custom, str) else None,
-        "arrays": {"heads": heads, "rest": rest, "loc": loc, "quat": quat, "euler": euler,
-                   "object": np.array([r[:] for r in arm.matrix_world], dtype=np.float64)},
+        "names": names, "parents": parents, "modes": modes, "custom": custom, "arrays": arrays,
         "action": action.name if action is not None else None,
     }
 
@@ -115,6 +123,7 @@ def write_job(job: dict) -> dict:
     _reset()
     with np.load(job["npz"], allow_pickle=False) as z:
         heads, rot, loc = z["heads"], z["quat"], z["loc"]
+        offsets, trans, euler = z["offsets"], z["trans"], z["euler"]
     meta = job["meta"]
     names, parents = meta["names"], meta["parents"]
     scene = bpy.context.scene
@@ -131,7 +140,8 @@ def write_job(job: dict) -> dict:
     scene.collection.objects.link(arm)
     bpy.context.view_layer.objects.active = arm
     # The motion is Y-up; Blender's world is Z-up and the exporter turns it back into Y-up.
-    arm.matrix_world = Matrix.Rotation(np.pi / 2, 4, "X")
+    # (exactly: Matrix.Rotation's float32 cos(90°) would tilt the whole take by 4e-6°)
+    arm.matrix_world = Matrix(((1, 0, 0, 0), (0, 0, -1, 0), (0, 1, 0, 0), (0, 0, 0, 1)))
     arm[PROP] = meta["custom"]
     bpy.ops.object.mode_set(mode="EDIT")
     length = max(float(np.ptp(heads, axis=0).max()) / 50.0, 1e-3) if len(heads) else 1.0
@@ -178,6 +188,7 @@ def write_job(job: dict) -> dict:
         bake_anim_simplify_factor=0.0)
     if "FINISHED" not in result:
         raise ValueError("Blender's FBX exporter failed")
+    fbx_curves.write_exact(job["fbx"], real_names, offsets, trans, euler, meta["orders"])
     return {"names": real_names}
 
 

@@ -26,8 +26,9 @@ from scipy.spatial.transform import Rotation
 
 from handsplice.errors import FormatError
 from handsplice.motion.fbx_scan import FbxInfo, FbxTake, scan_fbx
-from handsplice.motion.kinematics import local_rotations, local_translations
-from handsplice.motion.skeleton import Motion
+from handsplice.motion.fbx_curves import fbx_order
+from handsplice.motion.kinematics import local_rotations, local_translations, rotation_columns
+from handsplice.motion.skeleton import POSITION_CHANNELS, Joint, Motion
 from handsplice.motion.transforms import motion_from_transforms, rest_positions
 
 TIMEOUT_S = float(os.environ.get("HANDSPLICE_FBX_TIMEOUT_S", "600"))
@@ -45,6 +46,7 @@ class ReadRequest:
     path: Path
     take: FbxTake | None  # None: the file's only take (or none: the rest pose)
     info: FbxInfo
+    curves: bool = True  # a file written here: its curves are the channels (False: Blender's importer reads it)
 
 
 def _run_blender(jobs: list[dict], where: str) -> list[dict]:
@@ -93,7 +95,7 @@ def read_fbx_many(requests: list[ReadRequest]) -> list[Motion]:
         fps = r.info.fps or 30.0
         jobs.append({"op": "read", "fbx": str(r.path), "take": r.take.name if r.take else None,
                      "scale": 100.0 / r.info.unit_scale if r.info.unit_scale > 0 else 1.0,
-                     "times": frame_times(r.take, fps).tolist()})
+                     "times": frame_times(r.take, fps).tolist(), "curves": r.curves})
     results = _run_blender(jobs, ", ".join(str(r.path) for r in requests))
     motions = []
     for r, res in zip(requests, results):
@@ -137,9 +139,27 @@ def _motion_from_armature(res: dict, frame_time: float, name: str) -> Motion:
     exact = custom.get("frame_time")  # Blender keeps the rate as float32: ours carry the exact one
     if isinstance(exact, float) and abs(exact - frame_time) <= 1e-6 * frame_time:
         frame_time = exact
+    if "exact_euler" in a and layouts is not None:
+        return _motion_from_curves(names, parents, layouts, end_sites, a, frame_time, name)
     quats = Rotation.from_matrix(rot_out.reshape(-1, 3, 3)).as_quat().reshape(n_frames, n, 4)
     return motion_from_transforms(names, parents, offsets_out, quats, trans_out, frame_time, layouts, end_sites,
                                   name=name)
+
+
+def _motion_from_curves(names, parents, layouts, end_sites, a: dict, frame_time: float, name: str) -> Motion:
+    """A file written here whose curves are still the channels (fbx_curves.read_exact): each
+    channel column is its curve, as the file holds it."""
+    joints, first = [], 0
+    data = np.zeros((a["exact_euler"].shape[0], sum(len(c) for c in layouts)))
+    for k, channels in enumerate(layouts):
+        end = end_sites[k] if end_sites is not None else None
+        joints.append(Joint(names[k], parents[k], a["exact_offsets"][k], list(channels),
+                            None if end is None else np.asarray(end, dtype=np.float64), first))
+        for i, c in enumerate(channels):
+            axis = "XYZ".index(c[0])
+            data[:, first + i] = a["exact_trans" if c in POSITION_CHANNELS else "exact_euler"][:, k, axis]
+        first += len(channels)
+    return Motion(joints, frame_time, data, name)
 
 
 def write_fbx_many(items: list[tuple[Motion, Path, str | None, float | None]]) -> None:
@@ -152,21 +172,33 @@ def write_fbx_many(items: list[tuple[Motion, Path, str | None, float | None]]) -
             npz = Path(tmp) / f"motion{k}.npz"
             offsets = np.stack([j.offset for j in motion.joints])
             quat = local_rotations(motion)[..., [3, 0, 1, 2]]
-            loc = local_translations(motion) - offsets
-            np.savez(npz, heads=rest_positions(motion), quat=quat, loc=loc)
+            trans = local_translations(motion)
+            euler, orders = _fbx_euler(motion)
+            np.savez(npz, heads=rest_positions(motion), quat=quat, loc=trans - offsets, offsets=offsets,
+                     trans=trans, euler=euler)
             custom = {"frame_time": motion.frame_time,
                       "names": [j.name for j in motion.joints], "channels": [j.channels for j in motion.joints],
                       "end_sites": [None if j.end_site is None else [float(v) for v in j.end_site]
                                     for j in motion.joints]}
             meta = {"names": [_bone_name(j.name) for j in motion.joints],
                     "parents": [j.parent for j in motion.joints], "fps": motion.fps,
-                    "name": motion.name or "clip", "custom": json.dumps(custom),
+                    "name": motion.name or "clip", "custom": json.dumps(custom), "orders": orders,
                     "start_frame": int(round((start_s or 0.0) * motion.fps))}
             jobs.append({"op": "write", "npz": str(npz), "fbx": str(Path(path).resolve()), "take": take, "meta": meta})
         results = _run_blender(jobs, ", ".join(str(item[1]) for item in items))
         for (_, path, _, _), res in zip(items, results):
             if not res["ok"]:
                 raise RuntimeError(f"writing {path} as FBX failed: {res['error']}")
+
+
+def _fbx_euler(motion: Motion) -> tuple[np.ndarray, list[str]]:
+    """(F, J, 3) each joint's rotation channels as FBX Lcl Rotation (degrees about X, Y, Z; zero
+    for axes it lacks) and its FBX rotation order: the curves are the channels."""
+    euler = np.zeros((motion.n_frames, len(motion.joints), 3))
+    for k, j in enumerate(motion.joints):
+        for c, col in zip(j.rotation_order, rotation_columns(j)):
+            euler[:, k, "XYZ".index(c)] = motion.data[:, col]
+    return euler, [fbx_order(j.channels) for j in motion.joints]
 
 
 def _bone_name(name: str) -> str:
