@@ -58,6 +58,12 @@ class SpliceOptions(BaseModel):
                     "case-insensitive suffix. Needed when the file has several takes.")
     hand_take: str | None = Field(
         None, min_length=1, max_length=512, description="Take of the hand file, as body_take.")
+    body_armature: str | None = Field(
+        None, min_length=1, max_length=512,
+        description="Armature (skeleton) of the body FBX: its exact name, else a unique case-insensitive suffix. "
+                    "Needed when the file has several and the take animates more than one (or none).")
+    hand_armature: str | None = Field(
+        None, min_length=1, max_length=512, description="Armature of the hand FBX, as body_armature.")
     output_format: Literal["bvh", "fbx", "usd", "usda", "usdz"] | None = Field(
         None, description="Format of the result (usd = binary usdc). Default: the body file's format.")
     timecode: Literal["ignore", "prior", "trust"] = Field(

@@ -33,6 +33,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="spliced clip to write; its extension picks the format (.bvh .fbx .usd .usdc .usda .usdz)")
     splice.add_argument("--body-take", help="the body file's take: exact name or a unique suffix (files with several)")
     splice.add_argument("--hand-take", help="the hand file's take, as --body-take")
+    splice.add_argument("--body-armature", help="the body FBX's armature, when it has several the take does not "
+                                                "tell apart: exact name or a unique suffix")
+    splice.add_argument("--hand-armature", help="the hand FBX's armature, as --body-armature")
     splice.add_argument("--timecode", choices=["ignore", "prior", "trust"], default="prior",
                         help="take start timecodes, where both files carry one (default: prior)")
     splice.add_argument("--constraints", type=Path, help="constraints JSON (api_schema/constraints.schema.json)")
@@ -87,7 +90,8 @@ def _splice(args) -> int:
     out_format = format_for_path(args.output)
     options = {"side": args.side, "wrist": args.wrist, "endpoints": args.endpoints, "per_side_warp": args.per_side,
                "timecode": args.timecode, "output_format": out_format}
-    options.update({k: v for k, v in (("body_take", args.body_take), ("hand_take", args.hand_take)) if v})
+    options.update({k: v for k, v in (("body_take", args.body_take), ("hand_take", args.hand_take),
+                                      ("body_armature", args.body_armature), ("hand_armature", args.hand_armature)) if v})
     joint_map = _read_json(args.map, "joint map")
     if joint_map is not None:
         options["joint_map"] = joint_map

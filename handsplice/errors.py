@@ -68,3 +68,10 @@ class TakeError(HandspliceError):
     """A file with several takes and no (or no matching) choice; the message lists the takes."""
 
     code = "take_required"
+
+
+class ArmatureError(HandspliceError):
+    """An FBX with several skeletons that the take does not tell apart, or no (single) match for
+    the armature asked for; the message lists the armatures."""
+
+    code = "armature_required"

@@ -120,17 +120,18 @@ class WorkEstimate:
 # ---------------------------------------------------------------- summaries
 
 
-def summarize(path: str | Path, limits: Limits | None = None, take: str | None = None) -> ClipSummary:
+def summarize(path: str | Path, limits: Limits | None = None, take: str | None = None,
+              armature: str | None = None) -> ClipSummary:
     """Header facts and row count of a motion file, without parsing the rows. Work is bounded:
     at most `limits.max_header_bytes` are read looking for the header's end, and the rows are
     counted a chunk at a time with numpy. Raises the reader's typed errors (BVHError) or
     LimitExceeded for an overlong header. `take`: the FBX/USD take to measure (see
-    handsplice.motion.formats.choose_take; BVH has one)."""
+    handsplice.motion.formats.choose_take; BVH has one); `armature`: the FBX skeleton, likewise."""
     limits = limits or Limits.from_env()
     fmt = _format_of(path)
     if fmt == "bvh":
         return _summarize_bvh(Path(path), limits)
-    return _summarize_transforms(Path(path), take)
+    return _summarize_transforms(Path(path), take, armature)
 
 
 def _format_of(path) -> str:
@@ -140,11 +141,11 @@ def _format_of(path) -> str:
     return detect(path)
 
 
-def _summarize_transforms(path: Path, take: str | None) -> ClipSummary:
+def _summarize_transforms(path: Path, take: str | None, armature: str | None = None) -> ClipSummary:
     """FBX (a scan of the node tree, no Blender) and USD (the stage's skeleton and time range)."""
     from handsplice.motion.formats import check_header
 
-    h = check_header(path, take)
+    h = check_header(path, take, armature=armature)
     return ClipSummary(frames=h.n_frames, frame_time=h.frame_time, joints=len(h.joints), depth=h.depth,
                        header_bytes=h.header_bytes, format=h.format, channels=6 * len(h.joints),
                        file_bytes=path.stat().st_size)
@@ -290,8 +291,8 @@ def check_files(body_path, hand_path, options: dict | None = None, limits: Limit
     """summarize both files, check_clips, estimate, check: the whole refusal, before any row is
     parsed. Returns the estimate."""
     limits = limits or Limits.from_env()
-    body = summarize(body_path, limits, _option(options, "body_take"))
-    hand = summarize(hand_path, limits, _option(options, "hand_take"))
+    body = summarize(body_path, limits, _option(options, "body_take"), _option(options, "body_armature"))
+    hand = summarize(hand_path, limits, _option(options, "hand_take"), _option(options, "hand_armature"))
     check_clips(body, hand, limits)
     work = estimate(body, hand, options)
     check(work, limits)

@@ -162,8 +162,8 @@ def check_inputs(body_path, hand_path, constraints=None, options=None) -> str:
     schema and ranges. Never loads Blender or reads the motion."""
     opts = parse_options(options)
     cons = parse_constraints(constraints)
-    body_h = check_header(body_path, opts.body_take, "body clip")
-    hand_h = check_header(hand_path, opts.hand_take, "hand clip")
+    body_h = check_header(body_path, opts.body_take, "body clip", opts.body_armature)
+    hand_h = check_header(hand_path, opts.hand_take, "hand clip", opts.hand_armature)
     body, hand = body_h.skeleton(Path(body_path).stem), hand_h.skeleton(Path(hand_path).stem)
     _roles(opts, body, hand, _sides(opts, body, hand))
     time_constraints(cons, body_h.n_frames, 1 / body_h.frame_time, hand_h.n_frames, 1 / hand_h.frame_time,
@@ -342,7 +342,8 @@ def splice_files(body_path, hand_path, constraints=None, options=None,
     started = time.perf_counter()
     parse_constraints(constraints)  # bad JSON is refused before any file is read
     check_files(body_path, hand_path, options)  # and what exceeds the limits before the rows are
-    body, hand = read_clips([(body_path, opts.body_take, "body clip"), (hand_path, opts.hand_take, "hand clip")])
+    body, hand = read_clips([(body_path, opts.body_take, "body clip", opts.body_armature),
+                             (hand_path, opts.hand_take, "hand clip", opts.hand_armature)])
     read_s = time.perf_counter() - started
     result = splice_motions(body.motion, hand.motion, constraints, opts, progress, (body.start_s, hand.start_s))
     result.formats = {"body": body.format, "hand": hand.format}

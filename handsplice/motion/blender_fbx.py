@@ -49,6 +49,19 @@ def _key_frames(bag, frames: np.ndarray) -> np.ndarray:
     return frames
 
 
+def _armature(armatures: list, name: str | None, roots: list[str]):
+    """The armature the scan chose (formats.choose_armature): by the name Blender gave it, else
+    as the one holding its top bones; a file with one needs no name."""
+    if name is None and len(armatures) == 1:
+        return armatures[0]
+    for found in ([o for o in armatures if o.name == name],
+                  [o for o in armatures if roots and all(r in o.data.bones for r in roots)]):
+        if len(found) == 1:
+            return found[0]
+    raise ValueError(f"Blender's import has no single armature {name!r} (it has "
+                     f"{', '.join(repr(o.name) for o in armatures)})")
+
+
 def read_job(job: dict) -> dict:
     import bpy
 
@@ -61,7 +74,7 @@ def read_job(job: dict) -> dict:
     armatures = [o for o in bpy.data.objects if o.type == "ARMATURE"]
     if not armatures:
         raise ValueError("the FBX has no skeleton (no bones)")
-    arm = max(armatures, key=lambda o: len(o.data.bones))
+    arm = _armature(armatures, job.get("armature"), job.get("roots") or [])
     take = job.get("take")
     actions = [a for a in bpy.data.actions if a.name.startswith(arm.name + "|")] or list(bpy.data.actions)
     action = None

@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from handsplice.errors import FormatError
-from handsplice.motion.fbx_scan import FbxInfo, FbxTake, scan_fbx
+from handsplice.motion.fbx_scan import FbxArmature, FbxInfo, FbxTake, scan_fbx
 from handsplice.motion.fbx_curves import fbx_order
 from handsplice.motion.kinematics import local_rotations, local_translations, rotation_columns
 from handsplice.motion.skeleton import POSITION_CHANNELS, Joint, Motion
@@ -47,6 +47,7 @@ class ReadRequest:
     take: FbxTake | None  # None: the file's only take (or none: the rest pose)
     info: FbxInfo
     curves: bool = True  # a file written here: its curves are the channels (False: Blender's importer reads it)
+    armature: FbxArmature | None = None  # formats.choose_armature's pick (None: the file's only one)
 
 
 def _run_blender(jobs: list[dict], where: str) -> list[dict]:
@@ -95,7 +96,9 @@ def read_fbx_many(requests: list[ReadRequest]) -> list[Motion]:
         fps = r.info.fps or 30.0
         jobs.append({"op": "read", "fbx": str(r.path), "take": r.take.name if r.take else None,
                      "scale": 100.0 / r.info.unit_scale if r.info.unit_scale > 0 else 1.0,
-                     "times": frame_times(r.take, fps).tolist(), "curves": r.curves})
+                     "times": frame_times(r.take, fps).tolist(), "curves": r.curves,
+                     "armature": r.armature.name if r.armature and len(r.info.armatures) > 1 else None,
+                     "roots": r.armature.roots if r.armature else []})
     results = _run_blender(jobs, ", ".join(str(r.path) for r in requests))
     motions = []
     for r, res in zip(requests, results):

@@ -1,5 +1,6 @@
-"""A small reader of binary FBX's node tree: enough for takes, frame rate, start time and the
-skeleton's size, without Blender and without reading any array (mesh data is skipped by offset).
+"""A small reader of binary FBX's node tree: enough for takes, frame rate, start time, the
+skeletons (armatures) and which takes animate them, without Blender and without reading any
+array (mesh data is skipped by offset).
 
 Bounded on hostile input: every node's end offset must lie inside its parent, depth and node
 count are capped, and only the few top-level sections needed are descended into."""
@@ -31,6 +32,17 @@ class FbxTake:
 
 
 @dataclass
+class FbxArmature:
+    """One skeleton: the bones under one root node (named as Blender names its armature: after
+    the bones' parent node, else 'Armature'), and the takes with curves on its bones."""
+
+    name: str
+    bones: list[int]  # LimbNode model ids
+    roots: list[str]  # names of its top bones
+    takes: set[str] = field(default_factory=set)
+
+
+@dataclass
 class FbxInfo:
     version: int
     fps: float | None
@@ -39,11 +51,16 @@ class FbxInfo:
     bones: dict[int, str]  # LimbNode model id -> name
     parents: dict[int, int] = field(default_factory=dict)  # model id -> parent model id
     header_bytes: int = 0  # bytes of everything but the Objects arrays (what was actually read)
+    armatures: list[FbxArmature] = field(default_factory=list)
 
     @property
     def depth(self) -> int:
+        return self.depth_of(self.bones)
+
+    def depth_of(self, bones) -> int:
+        """Bones on the longest chain among `bones` (one armature's)."""
         deepest = 0
-        for b in self.bones:
+        for b in bones:
             d, p, seen = 1, self.parents.get(b), {b}
             while p in self.bones and p not in seen:
                 seen.add(p)
@@ -177,26 +194,60 @@ def _info(version: int, sections: dict[str, _Node], read_bytes: int) -> FbxInfo:
         custom = (settings.get("CustomFrameRate") or [None])[0]
         fps = float(custom) if isinstance(custom, (int, float)) and custom > 0 else fps
     unit = (settings.get("UnitScaleFactor") or [1.0])[0]
-    bones, stacks = {}, []
+    bones, models, stacks, stack_ids = {}, {}, [], {}
     objects = sections.get("Objects")
     for obj in objects.children if objects else []:
-        if obj.name == "Model" and len(obj.props) > 2 and obj.props[2] == "LimbNode":
-            bones[obj.props[0]] = _object_name(obj.props)
+        if obj.name == "Model" and len(obj.props) > 2:
+            models[obj.props[0]] = _object_name(obj.props)
+            if obj.props[2] == "LimbNode":
+                bones[obj.props[0]] = _object_name(obj.props)
         elif obj.name == "AnimationStack" and obj.props:
             p = _properties70(obj)
             start = (p.get("LocalStart") or [0])[0]
             stop = (p.get("LocalStop") or [0])[0]
             stacks.append(FbxTake(_object_name(obj.props), start / KTIME_PER_SECOND, stop / KTIME_PER_SECOND))
-    parents = {}
+            stack_ids[obj.props[0]] = stacks[-1].name
+    parents, links, animated = {}, [], {}
     conns = sections.get("Connections")
     for c in conns.children if conns else []:
-        if c.name == "C" and len(c.props) >= 3 and c.props[0] == "OO" and c.props[1] in bones:
+        if c.name != "C" or len(c.props) < 3:
+            continue
+        if c.props[0] == "OO" and c.props[1] in bones:
             # a bone is also the child of its skin clusters: the parent that is a bone wins
             if c.props[2] in bones or c.props[1] not in parents:
                 parents[c.props[1]] = c.props[2]
+        elif c.props[0] == "OO":
+            links.append((c.props[1], c.props[2]))  # layer -> stack, curve node -> layer, ...
+        elif c.props[0] == "OP" and c.props[2] in bones:
+            animated.setdefault(c.props[1], set()).add(c.props[2])  # curve node -> bone
     takes = stacks or _takes_section(sections.get("Takes"))
     return FbxInfo(version, fps, float(unit) if isinstance(unit, (int, float)) else 1.0, takes, bones, parents,
-                   read_bytes)
+                   read_bytes, _armatures(bones, models, parents, stack_ids, links, animated))
+
+
+def _armatures(bones, models, parents, stack_ids, links, animated) -> list[FbxArmature]:
+    """Bones grouped by the node above their top bone, with the stacks whose layers hold curve
+    nodes on them (stack <- layer <- curve node -> bone)."""
+    groups: dict[object, FbxArmature] = {}
+    home = {}
+    for b in bones:
+        top, seen = b, {b}
+        while parents.get(top) in bones and parents[top] not in seen:
+            top = parents[top]
+            seen.add(top)
+        above = parents.get(top)
+        key = above if above in models else None  # bones under the scene root share one armature
+        arm = groups.setdefault(key, FbxArmature(models[key] if key is not None else "Armature", [], []))
+        arm.bones.append(b)
+        if top == b:
+            arm.roots.append(bones[b])
+        home[b] = arm
+    layer_stack = {src: stack_ids[dst] for src, dst in links if dst in stack_ids}
+    for node, layer in links:
+        if layer in layer_stack:
+            for b in animated.get(node, ()):
+                home[b].takes.add(layer_stack[layer])
+    return list(groups.values())
 
 
 def _takes_section(node: _Node | None) -> list[FbxTake]:

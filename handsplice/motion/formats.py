@@ -6,7 +6,9 @@ Formats: BVH; FBX binary (Blender's importer; ASCII FBX is recognised and refuse
 reason); USD as usda, usdc or usdz (UsdSkel). Takes: an FBX's animation stacks, a USD stage's
 SkelAnimations; a BVH is one take. A take is chosen by exact name, else by a unique
 case-insensitive suffix ('Idle' for 'Human Armature|Idle'); a file with one take needs no
-choice; several and no choice is refused with the names listed."""
+choice; several and no choice is refused with the names listed. An FBX with several armatures
+(skeletons) reads the one the take animates; when the take animates several (or none) an
+armature is chosen by name as a take is."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from handsplice.errors import FormatError, TakeError
+from handsplice.errors import ArmatureError, FormatError, TakeError
 from handsplice.motion.skeleton import Joint, Motion, joint_depths
 
 FORMATS = ("bvh", "fbx", "usd", "usda", "usdz")  # output formats; 'usd' is binary usdc
@@ -132,30 +134,54 @@ def media_type(filename: str) -> str:
 
 
 def choose_take(takes: list[Take], wanted: str | None, where: str) -> Take | None:
-    names = [t.name for t in takes]
+    return _choose(takes, wanted, where, "take", TakeError)
+
+
+def choose_armature(armatures: list, take: str | None, wanted: str | None, where: str):
+    """The FBX armature (fbx_scan.FbxArmature) to read: the one asked for (as a take is chosen),
+    else the only one, else the only one `take` animates. Several and no way to tell is refused
+    with their names (code armature_required), never settled by size."""
+    if wanted is not None:
+        return _choose(armatures, wanted, where, "armature", ArmatureError)
+    if len(armatures) <= 1:
+        return armatures[0] if armatures else None
+    animated = [a for a in armatures if take is not None and take in a.takes]
+    if len(animated) == 1:
+        return animated[0]
+    pool = animated or armatures
+    raise ArmatureError(f"the file has {len(pool)} {'armatures the take animates' if animated else 'armatures'} "
+                        f"({', '.join(repr(a.name) for a in pool)}); choose one (--body-armature / --hand-armature, "
+                        "options body_armature / hand_armature)", where=where)
+
+
+def _choose(items: list, wanted: str | None, where: str, kind: str, error):
+    """By exact name, else by a unique case-insensitive suffix; one item needs no choice."""
+    names = [t.name for t in items]
     listed = ", ".join(repr(n) for n in names)
     if wanted is None:
-        if len(takes) <= 1:
-            return takes[0] if takes else None
-        raise TakeError(f"the file has {len(takes)} takes; choose one ({listed})", code="take_required", where=where)
-    exact = [t for t in takes if t.name == wanted]
+        if len(items) <= 1:
+            return items[0] if items else None
+        raise error(f"the file has {len(items)} {kind}s; choose one ({listed})", code=f"{kind}_required", where=where)
+    exact = [t for t in items if t.name == wanted]
     if exact:
         return exact[0]
-    suffix = [t for t in takes if t.name.lower().endswith(wanted.lower())]
+    suffix = [t for t in items if t.name.lower().endswith(wanted.lower())]
     if len(suffix) == 1:
         return suffix[0]
     if suffix:
-        raise TakeError(f"take {wanted!r} matches {len(suffix)} takes ({', '.join(repr(t.name) for t in suffix)}); "
-                        "give more of the name", code="take_ambiguous", where=where)
-    raise TakeError(f"no take {wanted!r}; the file has {listed or 'none'}", code="take_not_found", where=where)
+        raise error(f"{kind} {wanted!r} matches {len(suffix)} {kind}s ({', '.join(repr(t.name) for t in suffix)}); "
+                    "give more of the name", code=f"{kind}_ambiguous", where=where)
+    raise error(f"no {kind} {wanted!r}; the file has {listed or 'none'}", code=f"{kind}_not_found", where=where)
 
 
 # ---------------------------------------------------------------- headers (cheap)
 
 
-def check_header(path: str | Path, take: str | None = None, where: str | None = None) -> Header:
+def check_header(path: str | Path, take: str | None = None, where: str | None = None,
+                 armature: str | None = None) -> Header:
     """The file's skeleton, takes and the chosen take's frames and rate, read cheaply (no motion,
-    no Blender). Raises FormatError / TakeError / BVHError naming the file."""
+    no Blender). Raises FormatError / TakeError / ArmatureError / BVHError naming the file.
+    `armature`: an FBX's skeleton, when the take does not tell (other formats have one)."""
     path = Path(path)
     where = where or str(path)
     fmt = detect(path)
@@ -165,7 +191,7 @@ def check_header(path: str | Path, take: str | None = None, where: str | None = 
         h = read_bvh_header(path)
         return Header("bvh", h.joints, h.n_frames, h.frame_time, _depth(h.joints), _bvh_header_bytes(path))
     if fmt == "fbx":
-        return _fbx_header(path, take, where)
+        return _fbx_header(path, take, where, armature)
     return _usd_header(path, fmt, take, where)
 
 
@@ -181,15 +207,16 @@ def _bvh_header_bytes(path: Path) -> int:
     return k if k >= 0 else len(head)
 
 
-def _fbx_header(path: Path, take: str | None, where: str) -> Header:
+def _fbx_header(path: Path, take: str | None, where: str, armature: str | None) -> Header:
     from handsplice.motion.fbx_scan import scan_fbx
 
     info = scan_fbx(path)
     takes = [Take(t.name, t.start, t.stop) for t in info.takes]
     chosen = choose_take(takes, take, where)
+    arm = choose_armature(info.armatures, chosen.name if chosen else None, armature, where)
     fps = info.fps or 30.0
     n = int(round((chosen.stop_s - chosen.start_s) * fps)) + 1 if chosen else 1
-    ids = list(info.bones)
+    ids = arm.bones if arm is not None else list(info.bones)
     index = {b: k for k, b in enumerate(ids)}
     joints = []
     for k, b in enumerate(ids):
@@ -198,7 +225,8 @@ def _fbx_header(path: Path, take: str | None, where: str) -> Header:
                             "Zrotation", "Xrotation", "Yrotation"], None, 6 * k))
     if not joints:
         raise FormatError("the FBX has no skeleton (no LimbNode bones)", where=where)
-    return Header("fbx", _parents_first(joints), max(n, 1), 1.0 / fps, info.depth, info.header_bytes, takes, chosen)
+    return Header("fbx", _parents_first(joints), max(n, 1), 1.0 / fps, info.depth_of(ids), info.header_bytes, takes,
+                  chosen)
 
 
 def _parents_first(joints: list[Joint]) -> list[Joint]:
@@ -239,13 +267,13 @@ def _usd_header(path: Path, fmt: str, take: str | None, where: str) -> Header:
 # ---------------------------------------------------------------- reading and writing
 
 
-def read_clips(requests: list[tuple[str | Path, str | None, str]]) -> list[Clip]:
-    """Read (path, take, where) requests; FBX files share one Blender process."""
+def read_clips(requests: list[tuple]) -> list[Clip]:
+    """Read (path, take, where[, armature]) requests; FBX files share one Blender process."""
     from handsplice.motion import fbx
 
     clips: list[Clip | None] = [None] * len(requests)
     fbx_jobs = []
-    for k, (path, take, where) in enumerate(requests):
+    for k, (path, take, where, *rest) in enumerate(requests):
         path = Path(path)
         fmt = detect(path)
         if fmt == "bvh":
@@ -259,7 +287,8 @@ def read_clips(requests: list[tuple[str | Path, str | None, str]]) -> list[Clip]
             takes = [Take(t.name, t.start, t.stop) for t in info.takes]
             chosen = choose_take(takes, take, where)
             raw = info.takes[takes.index(chosen)] if chosen else None
-            fbx_jobs.append((k, fbx.ReadRequest(path, raw, info), takes, chosen))
+            arm = choose_armature(info.armatures, chosen.name if chosen else None, rest[0] if rest else None, where)
+            fbx_jobs.append((k, fbx.ReadRequest(path, raw, info, armature=arm), takes, chosen))
         else:
             from handsplice.motion import usd
 
@@ -275,8 +304,9 @@ def read_clips(requests: list[tuple[str | Path, str | None, str]]) -> list[Clip]
     return clips  # type: ignore[return-value]
 
 
-def read_clip(path: str | Path, take: str | None = None, where: str | None = None) -> Clip:
-    return read_clips([(path, take, where or str(path))])[0]
+def read_clip(path: str | Path, take: str | None = None, where: str | None = None,
+              armature: str | None = None) -> Clip:
+    return read_clips([(path, take, where or str(path), armature)])[0]
 
 
 def write_motion(motion: Motion, path: str | Path, fmt: str | None = None, start_s: float | None = None) -> None:

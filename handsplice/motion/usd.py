@@ -7,8 +7,10 @@ joints' own names, which need not be valid USD identifiers) with a `SkelAnimatio
 rotation survives to ~1e-5 degree, a translation to half a float32 ulp (6e-8 of its size).
 
 Takes: every SkelAnimation prim on the stage is one, named by its path. Writing also stores
-`handsplice:channels` (each joint's BVH channel layout) and `handsplice:endSites`, so a clip
-written here reads back with the channels it had; a foreign stage gets ZXY rotations on every
+`handsplice:channels` (each joint's BVH channel layout), `handsplice:endSites` and, per time
+code on the SkelAnimation, `handsplice:rotationChannels` (the Euler channels, float32), so a
+clip written here reads back with the channels it had, triple for triple (the stored triples
+are used on frames where they still are the stored rotation); a foreign stage gets ZXY rotations on every
 joint and positions on the root and on joints whose translation moves."""
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from handsplice.errors import FormatError
-from handsplice.motion.kinematics import local_rotations, local_translations
-from handsplice.motion.skeleton import Motion
+from handsplice.motion.kinematics import local_rotations, local_translations, rotation_columns
+from handsplice.motion.skeleton import ROTATION_CHANNELS, Motion
 from handsplice.motion.transforms import motion_from_transforms, rest_positions
 
 
@@ -35,6 +37,7 @@ class UsdTake:
     fps: float  # timeCodesPerSecond
 
 
+_EULER = "handsplice:rotationChannels"  # on the SkelAnimation: each frame's Euler channels (float32)
 _KINDS = {b"PXR-USDC": ".usdc", b"#usda": ".usda", b"PK\x03\x04": ".usdz"}
 
 
@@ -168,8 +171,24 @@ def _read_stage(stage, path, take):
     ends_attr = prim.GetAttribute("handsplice:endSites")
     end_sites = json.loads(ends_attr.Get()) if ends_attr and ends_attr.Get() else [None] * n
     motion = motion_from_transforms(names, parents, offsets, rot, trans, 1.0 / fps, layouts, end_sites,
-                                    name=Path(path).stem)
+                                    name=Path(path).stem, euler=_stored_euler(anim_prim, frames, layouts))
     return motion, UsdTake(str(anim_prim.GetPath()), float(start), float(end), fps)
+
+
+def _stored_euler(anim_prim, frames, layouts) -> np.ndarray | None:
+    """The `handsplice:rotationChannels` written with the take, (F, rotation channels), when
+    every frame has them for the layouts' joints."""
+    attr = anim_prim.GetAttribute(_EULER)
+    if not layouts or not attr or not attr.HasValue():
+        return None
+    width = sum(1 for channels in layouts for c in channels if c in ROTATION_CHANNELS)
+    out = np.empty((len(frames), width))
+    for f, t in enumerate(frames):
+        v = attr.Get(float(t))
+        if v is None or len(v) != width:
+            return None
+        out[f] = np.asarray(v, dtype=np.float64)
+    return out
 
 
 def _parents(joint_paths: list[str], source: str) -> list[int]:
@@ -242,12 +261,15 @@ def write_usd(motion: Motion, path: str | Path, start_time_code: float = 0.0) ->
     anim.CreateJointsAttr(joints)
     rot = local_rotations(motion).astype(np.float32)
     trans = local_translations(motion).astype(np.float32)
+    euler = motion.data[:, [c for j in motion.joints for c in rotation_columns(j)]].astype(np.float32)
+    euler_attr = anim.GetPrim().CreateAttribute(_EULER, Sdf.ValueTypeNames.FloatArray)
     anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((len(motion.joints), 3), dtype=np.float16)))
     rot_attr, trans_attr = anim.CreateRotationsAttr(), anim.CreateTranslationsAttr()
     for f in range(motion.n_frames):
         t = Usd.TimeCode(start_time_code + f)
         rot_attr.Set(Vt.QuatfArray.FromNumpy(rot[f]), t)
         trans_attr.Set(Vt.Vec3fArray.FromNumpy(trans[f]), t)
+        euler_attr.Set(Vt.FloatArray.FromNumpy(euler[f]), t)
     stage.GetRootLayer().Save()
     if package:
         try:
