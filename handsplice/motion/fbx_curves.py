@@ -140,7 +140,9 @@ def write_exact(path, nodes: list[str], offsets: np.ndarray, trans: np.ndarray, 
         _set_p(model, b"Lcl Rotation", [0.0, 0.0, 0.0])
         _set_p(model, b"RotationOrder", [FBX_ORDERS.index(orders[k])])
         _set_p(model, b"RotationActive", [1])
-        for prop, values in ((b"Lcl Translation", trans[:, k]), (b"Lcl Rotation", euler[:, k])):
+        _set_p(model, b"Lcl Scaling", [1.0, 1.0, 1.0])  # the exporter's decomposition leaves 1 - 6e-8
+        ones = np.ones((n_frames, 3))
+        for prop, values in ((b"Lcl Translation", trans[:, k]), (b"Lcl Rotation", euler[:, k]), (b"Lcl Scaling", ones)):
             node = scene.objects[scene.nodes[(model.props[0], prop)]]
             for axis in range(3):
                 curve = scene.curve(model, prop, axis)
@@ -178,13 +180,12 @@ def read_exact(path, nodes: list[str], orders: list[str], times: np.ndarray) -> 
         if not (active and active.props[4]) or not order or order.props[4] != FBX_ORDERS.index(orders[k]):
             return None
         for prop, neutral in _NEUTRAL.items():
-            if prop in p and any(abs(float(v) - neutral) > 1e-12 for v in p[prop].props[4:7]):
+            if prop in p and any(abs(float(v) - neutral) > 1e-6 for v in p[prop].props[4:7]):
                 return None
-            if prop == b"Lcl Scaling" and any(scene.curve(model, prop, a) is not None for a in range(3)):
-                scale = [scene.curve(model, prop, a) for a in range(3)]
-                if any(c is not None and np.abs(np.asarray(c.child(b"KeyValueFloat").props[0]) - 1).max() > 1e-6
-                       for c in scale):
-                    return None
+        scales = [scene.curve(model, b"Lcl Scaling", axis) for axis in range(3)]
+        if any(c is not None and np.abs(np.asarray(c.child(b"KeyValueFloat").props[0]) - 1.0).max(initial=0.0) > 1e-6
+               for c in scales):
+            return None
         if b"Lcl Translation" not in p:
             return None
         out["offsets"][k] = [float(v) for v in p[b"Lcl Translation"].props[4:7]]
