@@ -24,10 +24,9 @@ from handsplice.motion.roles import find_arm
 
 REPO = Path(__file__).resolve().parents[1]
 QUATERNIUS = "body_quaternius_animated_human_2017.fbx"
-# The writers' precision (stated in the README): both formats store float32.
-USD_ROT_DEG, FBX_ROT_DEG = 1e-4, 1e-4
-REL32 = 2.0 ** -22  # two float32 ulps, relative
-FBX_REL = 1e-6  # FBX translations: of the clip's extent
+# The writers' precision (stated in the README): both formats store float32, rounded once.
+USD_ROT_DEG, FBX_ROT_DEG = 1e-4, 1e-4  # every rotation (and, written here, every Euler channel)
+REL32 = 2.0 ** -22  # two float32 ulps, relative (rest offsets)
 
 needs_bpy = pytest.mark.skipif(
     __import__("importlib.util").util.find_spec("bpy") is None,
@@ -39,18 +38,26 @@ def clip(mocap: Path, name: str, frames: int | None = None) -> Motion:
     return m if frames is None else Motion(m.joints, m.frame_time, m.data[:frames].copy(), m.name)
 
 
-def extent(m: Motion) -> float:
-    """The clip's size: how far from the origin its joints reach (FBX's float32 matrices err in
-    proportion to it)."""
-    from handsplice.motion.transforms import rest_positions
-
-    return float(np.abs(rest_positions(m)).max() + np.abs(local_translations(m)[:, 0]).max())
+def float32_tolerance(values: np.ndarray) -> np.ndarray:
+    """The writers' translation precision: 1e-5 units, or half a float32 ulp of the value where
+    float32 cannot hold 1e-5 (beyond 128 units)."""
+    return np.maximum(1e-5, np.spacing(np.abs(values).astype(np.float32)).astype(np.float64) / 2)
 
 
-def assert_same_motion(a: Motion, b: Motion, rot_deg: float, joints=None, of_extent: bool = False) -> None:
+def assert_same_channels(a: Motion, b: Motion) -> None:
+    """Channel for channel: every Euler channel within 1e-4 degree (the same triple, not an
+    equivalent one) and every position channel within float32_tolerance."""
+    assert [j.channels for j in b.joints] == [j.channels for j in a.joints] and b.n_frames == a.n_frames
+    rot = np.array([c.endswith("rotation") for j in a.joints for c in j.channels])
+    err = np.abs(b.data - a.data)
+    worst = np.unravel_index(np.argmax(np.where(rot, err, 0)), err.shape)
+    assert err[:, rot].max(initial=0) <= 1e-4, f"channel {worst[1]} frame {worst[0]}: {a.data[worst]} -> {b.data[worst]}"
+    assert (err[:, ~rot] <= float32_tolerance(a.data[:, ~rot])).all(), err[:, ~rot].max()
+
+
+def assert_same_motion(a: Motion, b: Motion, rot_deg: float, joints=None) -> None:
     """Same skeleton, rate and frame count; every (chosen) joint's rotation within rot_deg and
-    translation within 1e-5 units or two float32 ulps of its size (of the clip's extent for FBX,
-    whose exporter derives local transforms from global float32 matrices)."""
+    translation within float32_tolerance."""
     assert [j.name for j in b.joints] == [j.name for j in a.joints]
     assert [j.channels for j in b.joints] == [j.channels for j in a.joints]
     assert b.n_frames == a.n_frames
@@ -61,11 +68,10 @@ def assert_same_motion(a: Motion, b: Motion, rot_deg: float, joints=None, of_ext
     for k in joints:
         angle = np.degrees((Rotation.from_quat(ra[:, k]).inv() * Rotation.from_quat(rb[:, k])).magnitude())
         assert angle.max() <= rot_deg, f"{a.joints[k].name}: rotation off by {angle.max():.3g} deg"
-        tol = np.maximum(1e-5, extent(a) * FBX_REL if of_extent else np.abs(ta[:, k]) * REL32)
+        tol = float32_tolerance(ta[:, k])
         err = np.abs(ta[:, k] - tb[:, k])
         assert (err <= tol).all(), f"{a.joints[k].name}: translation off by {err.max():.3g}"
-    np.testing.assert_allclose([j.offset for j in b.joints], [j.offset for j in a.joints], rtol=REL32,
-                               atol=max(1e-5, extent(a) * FBX_REL if of_extent else 0.0))
+    np.testing.assert_allclose([j.offset for j in b.joints], [j.offset for j in a.joints], rtol=REL32, atol=1e-5)
 
 
 # ---------------------------------------------------------------- fixtures
@@ -199,9 +205,11 @@ def test_bvh_usd_bvh_round_trip_within_float32(sources, tmp_path):
             back = read_clip(out)
             assert_same_motion(m, back.motion, USD_ROT_DEG)
             assert abs(back.start_s - 2.0) < 1e-9
+            assert_same_channels(m, back.motion)
             bvh = tmp_path / f"{name}{suffix}.bvh"
             write_motion(back.motion, bvh)
             assert_same_motion(m, read_bvh(bvh), USD_ROT_DEG)
+            assert_same_channels(m, read_bvh(bvh))
 
 
 @needs_bpy
@@ -209,10 +217,12 @@ def test_bvh_fbx_bvh_round_trip_within_float32(sources, fbx_read, tmp_path):
     for name in ("cmu", "bandai", "manipnet", "leap"):
         got = fbx_read[name]
         assert got.format == "fbx" and len(got.takes) == 1
-        assert_same_motion(sources[name], got.motion, FBX_ROT_DEG, of_extent=True)
+        assert_same_motion(sources[name], got.motion, FBX_ROT_DEG)
+        assert_same_channels(sources[name], got.motion)
         bvh = tmp_path / f"{name}.bvh"
         write_motion(got.motion, bvh)
-        assert_same_motion(sources[name], read_bvh(bvh), FBX_ROT_DEG, of_extent=True)
+        assert_same_motion(sources[name], read_bvh(bvh), FBX_ROT_DEG)
+        assert_same_channels(sources[name], read_bvh(bvh))
     for name, start in (("bandai", 10.0), ("manipnet", 3.5)):  # an FBX take starts on a frame
         fps = sources[name].fps
         assert fbx_read[name].start_s == pytest.approx(round(start * fps) / fps, abs=1e-6)
@@ -350,3 +360,142 @@ def test_timecode_offset_reported_and_trust_follows_the_line(sources):
 
     ignored = splice_motions(body, hand, options={"side": "right", "timecode": "ignore"}, start_s=starts)
     assert ignored.alignment["timecode"]["offset_s"] is None
+
+
+# ---------------------------------------------------------------- every shared clip, channel for channel
+
+
+def rows_with_wraps(m: Motion, n: int) -> Motion:
+    """n rows spread over the clip, plus each row where a channel wraps (jumps by over 180°) and
+    the row before it: a short clip keeping every convention the whole take uses."""
+    jumps = np.flatnonzero((np.abs(np.diff(m.data, axis=0)) > 180).any(axis=1)) + 1
+    rows = np.unique(np.concatenate([np.linspace(0, m.n_frames - 1, n).round().astype(int), jumps, jumps - 1]))
+    return Motion(m.joints, m.frame_time, m.data[rows].copy(), m.name)
+
+
+def shared_clips(mocap_dir: Path) -> dict[str, Motion]:
+    clips = {p.stem: read_bvh(p) for p in sorted(mocap_dir.glob("*.bvh"))}
+    # what re-deriving Euler angles from rotations gets wrong is there: wraps, angles past 180°,
+    # the other triple of a rotation (a middle angle past 90°)
+    assert any((np.abs(np.diff(m.data, axis=0)) > 180).any() for m in clips.values())
+    assert any((np.abs(m.data) > 180).any() for m in clips.values())
+    return clips
+
+
+@pytest.mark.filterwarnings("ignore::handsplice.motion.bvh.BVHWarning")
+def test_every_shared_clip_keeps_its_channels_through_usd(mocap_dir, tmp_path):
+    for name, m in shared_clips(mocap_dir).items():
+        out = tmp_path / f"{name}.usdc"
+        write_motion(m, out)
+        back = read_clip(out).motion
+        assert_same_channels(m, back)
+        write_motion(back, tmp_path / "again.bvh")
+        assert_same_channels(m, read_bvh(tmp_path / "again.bvh"))
+
+
+@needs_bpy
+@pytest.mark.filterwarnings("ignore::handsplice.motion.bvh.BVHWarning")
+def test_every_shared_clip_keeps_its_channels_through_fbx(mocap_dir, tmp_path):
+    from handsplice.motion.fbx import write_fbx_many
+
+    clips = {k: rows_with_wraps(m, 120) for k, m in shared_clips(mocap_dir).items()}
+    write_fbx_many([(m, tmp_path / f"{k}.fbx", None, None) for k, m in clips.items()])
+    got = read_clips([(tmp_path / f"{k}.fbx", None, k) for k in clips])
+    for (k, m), c in zip(clips.items(), got):
+        assert_same_channels(m, c.motion)
+        assert_same_motion(m, c.motion, FBX_ROT_DEG)
+        write_motion(c.motion, tmp_path / "again.bvh")
+        assert_same_channels(m, read_bvh(tmp_path / "again.bvh"))
+
+
+@needs_bpy
+def test_fbx_written_here_is_the_same_motion_to_blenders_own_importer(fbx_files, sources):
+    """The rewritten curves (the joint's Euler order in RotationOrder) are read by a general FBX
+    reader as the same motion: Blender's importer, not our curve reader."""
+    from handsplice.motion.fbx import ReadRequest, read_fbx_many
+    from handsplice.motion.fbx_scan import scan_fbx
+
+    names = ("cmu", "bandai")
+    infos = [scan_fbx(fbx_files[n]) for n in names]
+    motions = read_fbx_many([ReadRequest(fbx_files[n], i.takes[0], i, curves=False) for n, i in zip(names, infos)])
+    for n, m in zip(names, motions):
+        a = sources[n]
+        angle = np.degrees((Rotation.from_quat(local_rotations(a).reshape(-1, 4)).inv()
+                            * Rotation.from_quat(local_rotations(m).reshape(-1, 4))).magnitude())
+        assert angle.max() <= FBX_ROT_DEG, n
+        np.testing.assert_allclose(local_translations(m), local_translations(a), atol=1e-4)
+
+
+# ---------------------------------------------------------------- several armatures
+
+
+@pytest.fixture(scope="session")
+def rigs(fbx_files, sources, tmp_path_factory):
+    """A CMU performer beside a static Leap hand rig, and beside an animated one."""
+    from tests.fbx_rigs import combine
+
+    root = tmp_path_factory.mktemp("rigs")
+    n = sources["cmu"].n_frames
+    combine([{"inputs": [(fbx_files["cmu"], "Performer", True), (fbx_files["leap"], "Prop Rig", False)],
+              "out": root / "prop.fbx", "frames": n},
+             {"inputs": [(fbx_files["cmu"], "Performer A", True), (fbx_files["leap"], "Performer B", True)],
+              "out": root / "two.fbx", "frames": n}])
+    return {"prop": root / "prop.fbx", "two": root / "two.fbx"}
+
+
+def test_armature_choice_mirrors_the_take_choice():
+    from handsplice.errors import ArmatureError
+    from handsplice.motion.fbx_scan import FbxArmature
+    from handsplice.motion.formats import choose_armature
+
+    a, b, c = (FbxArmature("Stage|Performer A", [1], ["Hips"], {"Take 1"}), FbxArmature("Performer B", [2], ["Hips"],
+               {"Take 1"}), FbxArmature("Prop", [3], ["Root"]))
+    assert choose_armature([a, c], "Take 1", None, "x") is a
+    assert choose_armature([a], None, None, "x") is a
+    assert choose_armature([a, b, c], "Take 1", "performer a", "x") is a
+    assert choose_armature([a, b, c], "Take 1", "Prop", "x") is c
+    for arms, take, wanted, code in (([a, b, c], "Take 1", None, "armature_required"),
+                                     ([a, c], None, None, "armature_required"),
+                                     ([a, b, FbxArmature("Crowd|Performer A", [4], ["Hips"])], "Take 1",
+                                      "performer a", "armature_ambiguous"),
+                                     ([a, b], "Take 1", "Nobody", "armature_not_found")):
+        with pytest.raises(ArmatureError) as e:
+            choose_armature(arms, take, wanted, "body clip")
+        assert e.value.code == code and "'Stage|Performer A'" in str(e.value), str(e.value)
+    with pytest.raises(ArmatureError) as e:
+        choose_armature([a, b, c], "Take 1", None, "body clip")
+    assert "'Prop'" not in str(e.value)  # the take animates two: those two are listed
+
+
+@needs_bpy
+def test_the_armature_the_take_animates_is_read_beside_a_static_rig(rigs, sources):
+    h = check_header(rigs["prop"])
+    assert len(h.joints) == len(sources["cmu"].joints) and h.n_frames == sources["cmu"].n_frames
+    m = read_clip(rigs["prop"]).motion
+    assert [j.name for j in m.joints] == [j.name for j in sources["cmu"].joints]
+    assert m.n_frames == sources["cmu"].n_frames
+    # Blender's re-export keeps the pose in space, not the rest (no bind pose: it writes a frame's pose
+    # as the nodes' defaults), so the joints' positions are compared, not their local rotations
+    from handsplice.motion.kinematics import forward_kinematics
+
+    got, want = forward_kinematics(m)[0], forward_kinematics(sources["cmu"])[0]
+    assert np.abs(got - want).max() < 0.1
+
+
+@needs_bpy
+def test_two_animated_armatures_are_refused_with_their_names_unless_one_is_chosen(rigs, sources, mocap_dir,
+                                                                                  tmp_path):
+    from handsplice.errors import ArmatureError
+
+    with pytest.raises(ArmatureError) as e:
+        check_header(rigs["two"], where="body clip")
+    assert e.value.code == "armature_required"
+    assert "'Performer A'" in str(e.value) and "'Performer B'" in str(e.value)
+    assert len(check_header(rigs["two"], armature="b").joints) == len(sources["leap"].joints)
+    hand = mocap_dir / "hand_leap_jaanga_thumbelina.bvh"
+    done = run_cli(rigs["two"], hand, "-o", tmp_path / "o.bvh", "--side", "right")
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1
+    assert "armature" in done.stderr and "'Performer A'" in done.stderr
+    done = run_cli(rigs["two"], hand, "-o", tmp_path / "o.bvh", "--side", "right", "--body-armature", "performer a")
+    assert done.returncode == 0, done.stderr
+    assert [j.name for j in read_bvh(tmp_path / "o.bvh").joints][:5] == [j.name for j in sources["cmu"].joints][:5]
