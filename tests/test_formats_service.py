@@ -66,3 +66,26 @@ def test_fbx_take_in_fbx_out_by_default(service, mocap_dir, tmp_path):
         assert detect(tmp_path / "out.fbx") == "fbx"
         got = read_clip(tmp_path / "out.fbx")
         assert got.motion.n_frames == 241 and abs(got.motion.fps - 24) < 1e-6
+
+
+@pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason="bpy (the fbx extra) is not installed")
+def test_two_animated_armatures_are_422_at_submission_listing_them(service, mocap_dir, tmp_path):
+    """The API's header scan (no Blender in the API) tells the armatures and their takes apart."""
+    from handsplice.motion.bvh import read_bvh
+    from handsplice.motion.fbx import write_fbx_many
+    from tests.fbx_rigs import combine
+
+    body = read_bvh(mocap_dir / "body_cmu_19_09_conversation_explain_gestures_walk.bvh")
+    write_fbx_many([(body, tmp_path / "a.fbx", None, None), (read_bvh(mocap_dir / HAND), tmp_path / "b.fbx", None, None)])
+    combine([{"inputs": [(tmp_path / "a.fbx", "Performer A", True), (tmp_path / "b.fbx", "Performer B", True)],
+              "out": tmp_path / "two.fbx", "frames": body.n_frames}])
+    two, hand = (tmp_path / "two.fbx").read_bytes(), (mocap_dir / HAND).read_bytes()
+    with service.client() as c:
+        r = c.post("/v1/jobs", files=parts("two.fbx", two, hand, options={"side": "right"}))
+        assert r.status_code == 422, r.text
+        assert r.json()["code"] == "armature_required"
+        assert "'Performer A'" in r.json()["message"] and "'Performer B'" in r.json()["message"]
+        r = c.post("/v1/jobs", files=parts("two.fbx", two, hand, options={"side": "right", "body_armature": "Nobody"}))
+        assert r.status_code == 422 and r.json()["code"] == "armature_not_found", r.text
+        r = c.post("/v1/jobs", files=parts("two.fbx", two, hand, options={"side": "right", "body_armature": "a"}))
+        assert r.status_code == 202, r.text
