@@ -51,7 +51,7 @@ def assert_same_channels(a: Motion, b: Motion) -> None:
     rot = np.array([c.endswith("rotation") for j in a.joints for c in j.channels])
     err = np.abs(b.data - a.data)
     worst = np.unravel_index(np.argmax(np.where(rot, err, 0)), err.shape)
-    assert err[:, rot].max(initial=0) <= 1e-4, f"channel {worst[1]} frame {worst[0]}: {a.data[worst]} -> {b.data[worst]}"
+    assert err[:, rot].max(initial=0) <= 1e-4, f"channel {worst[1]} frame {worst[0]}: {a.data[worst]}, {b.data[worst]}"
     assert (err[:, ~rot] <= float32_tolerance(a.data[:, ~rot])).all(), err[:, ~rot].max()
 
 

@@ -7,9 +7,11 @@ Takes, frame rate, start time and skeleton size come from fbx_scan (pure Python,
 Reading: each bone's pose (Blender's location + rotation relative to its rest frame B) becomes
 a BVH-style joint: rotation B Q B^-1 in the parent's world-aligned frame, translation
 rest offset + B loc, mapped by the armature object's transform into the file's Y-up frame.
-Writing: an armature with identity rest orientations, so each FBX node's local transform is the
-joint's own rotation and translation. FBX stores float32 curves: that is the writer's precision
-(rotations to ~1e-5 degree, translations to half a float32 ulp, 6e-8 of their size)."""
+A file written here whose structure is intact is read from its curves instead (fbx_curves):
+they are the channels.
+Writing: an armature with identity rest orientations, exported by Blender, then its curves
+rewritten as the channels (fbx_curves.write_exact). FBX stores float32 curves: that is the
+writer's precision (each channel to half a float32 ulp of its value, 7.6e-6 at 100)."""
 
 from __future__ import annotations
 
