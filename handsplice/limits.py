@@ -151,15 +151,19 @@ def _summarize_transforms(path: Path, take: str | None) -> ClipSummary:
 
 
 def _summarize_bvh(path: Path, limits: Limits) -> ClipSummary:
-    from handsplice.motion.bvh import HeaderTooLong, _read_header, check_frame_count, count_rows
+    from handsplice.motion.bvh import HeaderTooLong, TooManyJoints, _read_header, check_frame_count, count_rows
     from handsplice.motion.skeleton import joint_depths
 
     with open(path, "rb") as f:
         try:
-            header, _, header_bytes = _read_header(f, str(path), max_bytes=limits.max_header_bytes)
+            header, _, header_bytes = _read_header(f, str(path), max_bytes=limits.max_header_bytes,
+                                                   max_joints=limits.max_joints)
         except HeaderTooLong:
             raise _exceeded("the header", "max_header_bytes", limits.max_header_bytes + 1, limits,
                             "bytes", where=str(path), at_least=True) from None
+        except TooManyJoints:
+            raise _exceeded("its joint count", "max_joints", limits.max_joints + 1, limits,
+                            "joints", where=str(path), at_least=True) from None
         f.seek(header_bytes)
         rows = count_rows(f)
         file_bytes = f.tell()

@@ -140,6 +140,18 @@ def test_each_limit_refuses_with_its_name_value_and_variable(tmp_path, limit, va
     check_files(body, hand, limits=Limits())  # the defaults pass it
 
 
+def test_joints_past_the_limit_are_never_parsed(tmp_path):
+    """A header over max_joints is refused when the limit is passed, before the rest is read: a
+    syntax error further down (standing in for the next 100,000 joints) is never reached."""
+    text = chain_bvh(20, 0.01, joints=8).replace("JOINT j7", "JOINT j7\nbanana")
+    path = write(tmp_path, "wide.bvh", text)
+    with pytest.raises(BVHError, match="banana"):
+        summarize(path)
+    with pytest.raises(LimitExceeded) as e:
+        summarize(path, Limits(max_joints=5))
+    assert e.value.limit == "max_joints" and e.value.value == 6 and "more than 5 joints" in str(e.value)
+
+
 def test_header_without_motion_is_bounded_work(tmp_path):
     """A 40 MB file of hierarchy tokens and no MOTION: summarize reads max_header_bytes, no more."""
     path = tmp_path / "long.bvh"

@@ -69,13 +69,19 @@ class HeaderTooLong(BVHError):
     and what came before is a valid start of a hierarchy."""
 
 
+class TooManyJoints(BVHError):
+    """The hierarchy declares more than `max_joints` joints: parsing stopped there, so a header
+    of 100,000 joints costs no more to refuse than one just over the limit."""
+
+
 _BOM = b"\xef\xbb\xbf"
 
 
-def _read_header(f, source: str, max_bytes: int | None = None) -> tuple[BVHHeader, int, int]:
+def _read_header(f, source: str, max_bytes: int | None = None,
+                 max_joints: int | None = None) -> tuple[BVHHeader, int, int]:
     """-> header, line number of the first data row, byte offset of the rows. Reads growing
     chunks until the header's end is in view, at most `max_bytes` (None: no cap). A UTF-8 BOM
-    is skipped."""
+    is skipped. More than `max_joints` joints: TooManyJoints."""
     buf = b""
     motion_end, scan_from = None, 0
     while True:
@@ -96,7 +102,7 @@ def _read_header(f, source: str, max_bytes: int | None = None) -> tuple[BVHHeade
                             source=source)
     head = buf if end is None else buf[:end]
     text = _decoded(head)
-    header, first_line = _parse_header(text, source)
+    header, first_line = _parse_header(text, source, max_joints)
     return header, first_line, len(head)
 
 
@@ -252,11 +258,11 @@ class _Tokens:
         return out
 
 
-def _parse_header(text: str, source: str) -> tuple[BVHHeader, int]:
+def _parse_header(text: str, source: str, max_joints: int | None = None) -> tuple[BVHHeader, int]:
     """-> header and the 1-based line number of the first data row."""
     t = _Tokens(text, source)
     t.expect("HIERARCHY")
-    table = _JointTable()
+    table = _JointTable(max_joints)
     joints = table.joints
     while True:
         tok, line = t.peek()
@@ -316,10 +322,11 @@ class _JointTable:
     """The joints parsed so far, with what the checks need kept up to date, so that a header of
     thousands of joints parses in linear time."""
 
-    def __init__(self):
+    def __init__(self, max_joints: int | None = None):
         self.joints: list[Joint] = []
         self.names: set[str] = set()
         self.n_channels = 0
+        self.max_joints = max_joints
 
 
 def _parse_joint(t: _Tokens, line: int, parent: int, table: _JointTable) -> None:
@@ -371,6 +378,8 @@ def _open_joint(t: _Tokens, line: int, parent: int, table: _JointTable) -> tuple
         raise t.error("joint without a name", line)
     if name in table.names:
         raise t.error(f"duplicate joint name '{name}'", line)
+    if table.max_joints is not None and len(table.joints) >= table.max_joints:
+        raise TooManyJoints(f"more than {table.max_joints} joints", source=t.source, line=line)
     t.expect("{")
     table.names.add(name)
     table.joints.append(Joint(name, parent, np.zeros(3), [], None, table.n_channels))
@@ -433,7 +442,7 @@ def _diagnose(body: bytes, c: int, first_line: int, source: str) -> None:
                                source=source, line=no)
             raise BVHError(f"expected {c} values per frame, found {len(toks)}", source=source, line=no)
         try:
-            if np.isfinite(np.fromstring(line, dtype=np.float64, sep=" ")).sum() == c:
+            if np.isfinite(np.array(toks, dtype=np.float64)).all():
                 continue
         except ValueError:
             pass
