@@ -2,7 +2,9 @@
 
 Starlette's form parser spools every file to a temp file first and learns the size only at the
 end; this writes `body` and `hand` straight into the blob store as the bytes arrive (memory stays
-flat for any size) and stops at the first byte over the limit."""
+flat for any size) and stops at the first byte over the limit. The parser, and so every write
+to the store (a local fsync, an S3 part upload), runs in the thread pool: a slow store holds up
+this upload, never the event loop that serves everyone else."""
 
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import PurePosixPath, PureWindowsPath
 
 from python_multipart.multipart import MultipartParser, parse_options_header
+from starlette.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect, Request
 
 from api_schema.jobs import InputFile
@@ -157,22 +160,22 @@ async def receive(request: Request, store: BlobStore, keys: dict[str, str], sett
     parser = MultipartParser(boundary, callbacks)
     try:
         async for chunk in _chunks(request, settings, limit):
-            parser.write(chunk)
-        parser.finalize()
+            await run_in_threadpool(parser.write, chunk)
+        await run_in_threadpool(parser.finalize)
     except ApiError as e:
-        _abort(parts, e)
+        await run_in_threadpool(_abort, parts, e)
         raise
     except OSError as e:  # the blob store: full disk, gone mount
-        _abort(parts, e)
+        await run_in_threadpool(_abort, parts, e)
         raise storage_error(e, f"storing part {parts.name!r}") from None
     except ClientDisconnect as e:
-        _abort(parts, e)
+        await run_in_threadpool(_abort, parts, e)
         raise ApiError(400, "malformed_multipart", "the client went away before the upload ended")
     except Exception as e:  # python-multipart's MultipartParseError and friends
-        _abort(parts, e)
+        await run_in_threadpool(_abort, parts, e)
         raise ApiError(400, "malformed_multipart", f"cannot parse the multipart body: {e}")
     if parts.name is not None:
-        _abort(parts, None)
+        await run_in_threadpool(_abort, parts, None)
         raise ApiError(400, "malformed_multipart", f"the multipart body ended inside part {parts.name!r}")
     for name in FILE_PARTS:
         if name not in parts.upload.files and "from_job" not in parts.upload.fields:

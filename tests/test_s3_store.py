@@ -4,6 +4,7 @@ worker that share no disk, real clips in, the result out, memory flat for 100 MB
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import threading
 import time
@@ -220,6 +221,35 @@ def test_100mb_up_and_down_through_the_api_keeps_its_memory_flat(s3_service, moc
         assert status == 200 and size == big.stat().st_size
         print(f"API peak RSS growth during a 100 MB download from S3: {grew:.1f} MB")
         assert grew < 40, f"API memory grew by {grew:.0f} MB during a 100 MB download from S3"
+
+
+def test_a_stalled_bucket_holds_up_its_upload_not_other_clients(s3_service, s3_server, mocap_dir, tmp_path):
+    """The S3 server frozen (SIGSTOP) while a 20 MB upload sends its first part: other clients are
+    still answered; when the server thaws, the upload finishes with its own answer."""
+    big = tmp_path / "big.bvh"
+    big.write_bytes((mocap_dir / "body_cmu_19_09_conversation_explain_gestures_walk.bvh").read_bytes()
+                    + b"0 " * (10 * MiB))
+    answers: list = []
+
+    def upload():
+        with s3_service.client() as c, open(big, "rb") as f:
+            answers.append(c.post("/v1/jobs", files={"body": ("big.bvh", f), "hand": ("h.bvh", b"not a bvh")},
+                                  timeout=120))
+
+    sender = threading.Thread(target=upload)
+    s3_server.process.send_signal(signal.SIGSTOP)
+    try:
+        sender.start()
+        time.sleep(2.0)  # the first part (8 MB) is on its way to the frozen server
+        assert sender.is_alive() and not answers
+        with s3_service.client() as other:
+            assert other.get("/healthz", timeout=10).status_code == 200
+            assert other.get("/v1/jobs", timeout=10).status_code == 200
+    finally:
+        s3_server.process.send_signal(signal.SIGCONT)
+    sender.join(120)
+    assert answers and answers[0].status_code in (413, 422), answers and answers[0].text
+    assert answers[0].headers["content-type"].startswith("application/problem+json")
 
 
 def test_compose_s3_profile_runs_a_seaweedfs_this_binary_accepts(s3_server):
