@@ -16,10 +16,11 @@ import psutil
 from conftest import REPO, free_port, service_env, wait_until
 
 
-def start(tmp_path, **extra):
+def start(tmp_path, workers: int = 1, **extra):
     env = {k: v for k, v in service_env("", tmp_path / "data", "handsplice", **extra).items() if k != "REDIS_URL"}
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "service", "--port", str(port), "--workers", "1"], env=env, cwd=REPO,
+    proc = subprocess.Popen([sys.executable, "-m", "service", "--port", str(port), "--workers", str(workers)],
+                            env=env, cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     banner, deadline = "", time.monotonic() + 90
     while "stop with Ctrl-C" not in banner:
@@ -82,6 +83,60 @@ def test_ctrl_c_stops_everything_even_mid_job(tmp_path, mocap_dir):
         procs = family(proc, redis_pid)  # now with the work horse
     finally:
         proc.send_signal(signal.SIGINT)
+    assert_all_gone(procs, proc)
+
+
+def worker_processes(proc) -> tuple[psutil.Process | None, list[psutil.Process]]:
+    """serve's splice-worker parent (`-m worker -n N`) and the workers it forked (living ones)."""
+    def living(ps):
+        out = []
+        for p in ps:
+            try:
+                if p.status() != psutil.STATUS_ZOMBIE:
+                    out.append((p, p.cmdline()))
+            except psutil.Error:  # gone, or a zombie, between listing and asking
+                pass
+        return out
+
+    parent = next((p for p, cmd in living(psutil.Process(proc.pid).children()) if "worker" in cmd and "-n" in cmd), None)
+    try:
+        return parent, [c for c, _ in living(parent.children())] if parent else []
+    except psutil.Error:
+        return None, []
+
+
+def test_a_worker_that_dies_is_started_again(tmp_path, mocap_dir):
+    """SIGKILL one of `serve -n 2`'s workers, then the worker parent itself: each time the service
+    is back to two workers (none of the dead parent's left over) and still splices."""
+    from test_service_e2e import OPTIONS, submit, wait_done
+
+    proc, url, redis_pid = start(tmp_path, workers=2)
+    try:
+        wait_until(lambda: httpx.get(f"{url}/readyz").status_code == 200, 90, "readyz")
+        parent, kids = worker_processes(proc)
+        assert parent is not None and len(kids) == 2
+        kids[0].kill()
+        def respawned():
+            now = [k.pid for k in worker_processes(proc)[1]]
+            return len(now) == 2 and kids[0].pid not in now
+
+        wait_until(respawned, 30, "a new worker beside the survivor")
+        assert parent.is_running() and kids[1].is_running()
+
+        parent.kill()
+        def replaced():
+            new_parent, new_kids = worker_processes(proc)
+            return new_parent is not None and new_parent.pid != parent.pid and len(new_kids) == 2
+
+        wait_until(replaced, 120, "a new worker parent with two workers")
+        psutil.wait_procs([kids[1]], timeout=30)  # the dead parent's worker stops (warm) on its own
+        assert not kids[1].is_running()
+        with httpx.Client(base_url=url, timeout=60) as c:
+            job, _ = wait_done(c, submit(c, mocap_dir, options=OPTIONS))
+            assert job["status"] == "succeeded", job
+        procs = family(proc, redis_pid)
+    finally:
+        proc.send_signal(signal.SIGTERM)
     assert_all_gone(procs, proc)
 
 

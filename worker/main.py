@@ -2,13 +2,15 @@
 
 The numba kernels are compiled (or loaded from the cache) once, in the parent, before any fork:
 RQ's Worker forks a work horse per job, and the horses inherit the compiled code, so no job pays
-for compilation. With -n N, N worker processes are forked from that warm parent."""
+for compilation. With -n N, N worker processes are forked from that warm parent, which starts
+one again if it dies."""
 
 from __future__ import annotations
 
 import ctypes
 import logging
 import multiprocessing as mp
+import multiprocessing.connection
 import os
 import resource
 import signal
@@ -25,6 +27,7 @@ from api_schema.jobs import JobError
 from lifecycle import attempts, logs
 from lifecycle.jobs import records_for
 from lifecycle.settings import LifecycleSettings, get_settings
+from lifecycle.supervise import Supervised
 
 PR_SET_PDEATHSIG = 1
 
@@ -61,11 +64,13 @@ def _warm_matplotlib() -> None:
     plt.close(fig)
 
 
-def _die_with(parent_pid: int) -> None:
-    """In the work horse: be killed when the worker parent dies (Linux), so a horse never runs
-    on unsupervised, holding a lease nobody renews, while the job is re-queued elsewhere."""
+def _die_with(parent_pid: int, sig: int = signal.SIGKILL) -> None:
+    """Get `sig` when the parent dies (Linux). The work horse is killed, so it never runs on
+    unsupervised, holding a lease nobody renews, while the job is re-queued elsewhere; a forked
+    worker is stopped warm, so a parent started again never finds its predecessor's workers
+    still taking jobs beside its own."""
     try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, sig)
     except OSError:
         return
     if os.getppid() != parent_pid:  # the parent died before prctl took effect
@@ -222,8 +227,9 @@ def _stop_before_rq_listens() -> None:
     signal.signal(signal.SIGTERM, _remember_stop)
 
 
-def _child(burst: bool, webhooks: bool = False) -> None:
+def _child(burst: bool, webhooks: bool, parent_pid: int) -> None:
     _stop_before_rq_listens()
+    _die_with(parent_pid, signal.SIGTERM)
     _work(burst, webhooks)
 
 
@@ -255,25 +261,35 @@ def run(n: int = 1, burst: bool = False, webhooks: bool = False) -> int:
         _work(burst, webhooks)
         return 0
     ctx = mp.get_context("fork")
-    procs = [ctx.Process(target=_child, args=(burst, webhooks), name=f"handsplice-worker-{i}") for i in range(n)]
-    for p in procs:
-        p.start()
+    parent = os.getpid()
 
+    def start(i: int):
+        p = ctx.Process(target=_child, args=(burst, webhooks, parent), name=f"handsplice-worker-{i}")
+        p.start()
+        return p
+
+    # Burst workers end when the queue is empty; otherwise a worker that dies is started again.
+    slots = [Supervised(f"handsplice-worker-{i}", lambda i=i: start(i), lambda p: p.exitcode) for i in range(n)]
     stops = 0
 
     def forward(signum, frame):
         # First signal: warm shutdown (finish the current job); second: cold (RQ kills the horse).
         nonlocal stops
         stops += 1
-        for p in procs:
-            if p.is_alive():
-                os.kill(p.pid, signal.SIGTERM if stops > 1 else signum)
+        for s in slots:
+            if s.running():
+                os.kill(s.process.pid, signal.SIGTERM if stops > 1 else signum)
 
     signal.signal(signal.SIGINT, forward)
     signal.signal(signal.SIGTERM, forward)
-    for p in procs:
-        p.join()
-    return max((p.exitcode or 0) for p in procs) if not stops else 0
+    while not stops and (not burst or any(s.running() for s in slots)):
+        if not burst:
+            for s in slots:
+                s.check()
+        mp.connection.wait([s.process.sentinel for s in slots if s.running()], timeout=1.0)
+    for s in slots:
+        s.process.join()
+    return max((s.process.exitcode or 0) for s in slots) if not stops else 0
 
 
 def healthcheck() -> int:
