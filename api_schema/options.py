@@ -61,5 +61,10 @@ class SpliceOptions(BaseModel):
     output_format: Literal["bvh", "fbx", "usd", "usda", "usdz"] | None = Field(
         None, description="Format of the result (usd = binary usdc). Default: the body file's format.")
     timecode: Literal["ignore", "prior", "trust"] = Field(
-        "prior", description="Take start timecodes, where both files carry one: ignore them; prior: report the "
-                             "offset and keep the alignment near the timecode line; trust: align by timecode alone.")
+        "prior", description="Timecodes (the root's per-frame timecode, else the take's start), where both files "
+                             "carry one: ignore them; prior: report the offset and search pass 1 within "
+                             "timecode_window_s of the timecode line; trust: align by timecode alone.")
+    timecode_window_s: float = Field(
+        2.0, gt=0, le=3600, description="timecode=prior: half-width (s) of pass 1's search around the timecode line, "
+                                        "for jam error and drift. Where it leaves no path the automatic band is "
+                                        "used and the alignment's timecode report says so.")

@@ -34,7 +34,10 @@ def _parser() -> argparse.ArgumentParser:
     splice.add_argument("--body-take", help="the body file's take: exact name or a unique suffix (files with several)")
     splice.add_argument("--hand-take", help="the hand file's take, as --body-take")
     splice.add_argument("--timecode", choices=["ignore", "prior", "trust"], default="prior",
-                        help="take start timecodes, where both files carry one (default: prior)")
+                        help="timecodes (per-frame on the root, else the take's start), where both files carry "
+                             "one (default: prior)")
+    splice.add_argument("--timecode-window", type=float, default=2.0, metavar="SECONDS",
+                        help="--timecode prior: search pass 1 within this many seconds of the timecode line (default 2)")
     splice.add_argument("--constraints", type=Path, help="constraints JSON (api_schema/constraints.schema.json)")
     splice.add_argument("--alignment", type=Path, help="write the alignment JSON here")
     splice.add_argument("--side", choices=["left", "right", "both"], default="both")
@@ -86,7 +89,7 @@ def _splice(args) -> int:
             raise OptionsError("no such file", where=str(path))
     out_format = format_for_path(args.output)
     options = {"side": args.side, "wrist": args.wrist, "endpoints": args.endpoints, "per_side_warp": args.per_side,
-               "timecode": args.timecode, "output_format": out_format}
+               "timecode": args.timecode, "timecode_window_s": args.timecode_window, "output_format": out_format}
     options.update({k: v for k, v in (("body_take", args.body_take), ("hand_take", args.hand_take)) if v})
     joint_map = _read_json(args.map, "joint map")
     if joint_map is not None:
@@ -94,7 +97,8 @@ def _splice(args) -> int:
     constraints = _read_json(args.constraints, "constraints")
     with StageBar("splice") as bar:  # drawn only on a terminal, and only for takes that take a while
         result = splice_files(args.body, args.hand, constraints, options, progress=bar)
-    write_motion(result.motion, args.output, out_format, start_s=result.start_s.get("body"))
+    write_motion(result.motion, args.output, out_format, start_s=result.start_s.get("body"),
+                 timecode=result.frame_timecode)
     if args.alignment:
         args.alignment.write_text(json.dumps(result.alignment, indent=1))
     if args.report:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -19,6 +19,8 @@ from api_schema.options import SpliceOptions
 from handsplice.align.confidence import low_confidence_stretches
 from handsplice.align.constraints import check_feasible, knots
 from handsplice.align.features import arm_track
+from handsplice.align.grid import timecode_fits
+from handsplice.align.settings import TimecodePrior
 from handsplice.align.two_pass import Alignment, Settings, TimeConstraints, align
 from handsplice.errors import ConstraintError, JointRoleError, OptionsError
 from handsplice.limits import check_files
@@ -43,6 +45,7 @@ class SpliceResult:
     time_constraints: TimeConstraints | None = None
     formats: dict[str, str] = field(default_factory=dict)  # 'body' / 'hand' -> the file's format
     start_s: dict[str, float | None] = field(default_factory=dict)  # each take's start time, if the file has one
+    frame_timecode: np.ndarray | None = None  # the body file's per-frame timecode (s), carried into the output
     output_format: str = "bvh"  # options.output_format, else the body file's format
 
 
@@ -181,9 +184,10 @@ def settings_for(options: SpliceOptions) -> Settings:
 
 
 def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
-                   progress: Progress | None = None, start_s: tuple[float | None, float | None] = (None, None)
-                   ) -> SpliceResult:
-    """`start_s`: the body and hand takes' start times (timecodes) where the files carry them."""
+                   progress: Progress | None = None, start_s: tuple[float | None, float | None] = (None, None),
+                   frame_timecodes: tuple[np.ndarray | None, np.ndarray | None] = (None, None)) -> SpliceResult:
+    """`start_s`: the body and hand takes' start times (timecodes) where the files carry them;
+    `frame_timecodes`: each frame's timecode (s) where the file has one per frame (it wins)."""
     report = progress or (lambda stage, fraction: None)
     timings: dict[str, float] = {}
     clock = time.perf_counter()
@@ -214,7 +218,12 @@ def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
     settings = settings_for(opts)
     warps: dict[str, Alignment] = {}
     hand_times: dict[str, np.ndarray] = {}
-    line = timecode_line(start_s, body.n_frames, body.fps) if opts.timecode != "ignore" else None
+    clock_tc = [frame_timecode(start, per_frame, m.n_frames, m.fps)
+                for start, per_frame, m in zip(start_s, frame_timecodes, (body, hand))]
+    line = timecode_line(*clock_tc, hand.fps) if opts.timecode != "ignore" else None
+    fallback = None
+    if opts.timecode == "prior" and line is not None:
+        tc, fallback = _timecode_prior(tc, line, body, hand, opts.timecode_window_s, settings)
     if opts.timecode == "trust" and line is not None:
         hand_end = (hand.n_frames - 1) / hand.fps
         by_timecode = np.where((line >= -1e-9) & (line <= hand_end + 1e-9), np.clip(line, 0.0, hand_end), np.nan)
@@ -240,34 +249,80 @@ def splice_motions(body: Motion, hand: Motion, constraints=None, options=None,
     lap("splice")
     report("done", 1.0)
     alignment = alignment_document(body, hand, sides, hand_times, warps, opts, cons, timings)
-    if line is not None or any(v is not None for v in start_s):
-        alignment["timecode"] = timecode_report(start_s, line, hand_times[sides[0]], body.fps, opts.timecode)
+    if any(t is not None for t in clock_tc):
+        alignment["timecode"] = timecode_report(clock_tc, [f is not None for f in frame_timecodes], line,
+                                                hand_times[sides[0]], (body.fps, hand.fps), opts, fallback)
     return SpliceResult(out, alignment, timings, warps, body_tracks, hand_tracks, settings, tc,
-                        start_s={"body": start_s[0], "hand": start_s[1]})
+                        start_s={"body": start_s[0], "hand": start_s[1]}, frame_timecode=frame_timecodes[0])
+
+
+def _timecode_prior(tc: TimeConstraints, line: np.ndarray, body: Motion, hand: Motion, window_s: float,
+                    settings: Settings) -> tuple[TimeConstraints, str | None]:
+    """The constraints with the timecode line as pass 1's prior, or without it and why, where
+    its window leaves no path (the automatic band then stands in, and the report says so)."""
+    tc = replace(tc, timecode=TimecodePrior(np.arange(body.n_frames) / body.fps, line, window_s))
+    ks = knots(tc, settings.open_ends, (body.n_frames - 1) / body.fps, (hand.n_frames - 1) / hand.fps)
+    why = timecode_fits(body.n_frames, body.fps, hand.n_frames, hand.fps, ks, tc, settings)
+    return (tc, None) if why is None else (replace(tc, timecode=None), why)
 
 
 DEPARTURE_S = 0.1  # the alignment JSON lists where the path leaves the timecode line by more than this
 
 
-def timecode_line(start_s, n_body: int, body_fps: float) -> np.ndarray | None:
-    """Hand time (s, from the hand take's start) that each body frame shares a timecode with;
-    None unless both takes carry a start time."""
-    body_start, hand_start = start_s
-    if body_start is None or hand_start is None:
+def frame_timecode(start: float | None, per_frame, n: int, fps: float) -> np.ndarray | None:
+    """Each frame's timecode (s): the file's own per-frame timecode where it has one, else the
+    take's start counted on at the frame rate; None when the file carries neither."""
+    if per_frame is not None:
+        return np.asarray(per_frame, dtype=np.float64)
+    return None if start is None else start + np.arange(n) / fps
+
+
+def timecode_line(body_tc: np.ndarray | None, hand_tc: np.ndarray | None, hand_fps: float) -> np.ndarray | None:
+    """Hand time (s, from the hand take's first frame) sharing a timecode with each body frame;
+    None unless both takes carry timecode. Across a jump in the hand's timecode (dropped frames)
+    the line crosses from the frame before it to the frame after; past the take it runs on at
+    1 s per s (rate conversion is in the seconds)."""
+    if body_tc is None or hand_tc is None:
         return None
-    return body_start + np.arange(n_body) / body_fps - hand_start
+    tc = np.maximum.accumulate(hand_tc)  # a monotone warp cannot follow timecode running backwards
+    t = np.arange(len(tc)) / hand_fps
+    line = np.interp(body_tc, tc, t)
+    before, after = body_tc < tc[0], body_tc > tc[-1]
+    line[before] = body_tc[before] - tc[0]
+    line[after] = t[-1] + body_tc[after] - tc[-1]
+    return line
 
 
-def timecode_report(start_s, line, hand_time, body_fps: float, mode: str) -> dict:
-    body_start, hand_start = start_s
-    doc = {"mode": mode, "body_start_s": body_start, "hand_start_s": hand_start,
-           "offset_s": None if line is None else round(hand_start - body_start, 6), "departures": []}
-    if line is not None:
-        off = np.abs(hand_time - line) > DEPARTURE_S
-        off &= ~np.isnan(hand_time)
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], off.astype(np.int8), [0]])))
-        doc["departures"] = [[int(a), int(b) - 1] for a, b in zip(edges[::2], edges[1::2])]
-        doc["departure_threshold_s"] = DEPARTURE_S
+def timecode_jumps(tc: np.ndarray, fps: float) -> list[int]:
+    """Frames whose timecode does not follow the previous frame's by one frame (within half a
+    frame): drops, repeats and resets a per-frame timecode shows."""
+    return [int(k) + 1 for k in np.flatnonzero(np.abs(np.diff(tc) * fps - 1.0) > 0.5)]
+
+
+def timecode_report(clock_tc, per_frame, line, hand_time, rates, opts: SpliceOptions, fallback: str | None) -> dict:
+    """The alignment JSON's `timecode`: each take's start and where it came from, the offset,
+    how the timecode was used (mode, window, band), and where the path leaves the line."""
+    starts = [None if t is None else round(float(t[0]), 6) for t in clock_tc]
+    doc = {"mode": opts.timecode, "body_start_s": starts[0], "hand_start_s": starts[1],
+           "offset_s": None if line is None else round(starts[1] - starts[0], 6),
+           "source": {clip: None if t is None else ("per_frame" if pf else "take_start")
+                      for clip, t, pf in zip(("body", "hand"), clock_tc, per_frame)},
+           "jumps": {clip: timecode_jumps(t, fps) if pf else []
+                     for clip, t, pf, fps in zip(("body", "hand"), clock_tc, per_frame, rates)},
+           "departures": []}
+    if line is None:
+        return doc
+    if opts.timecode == "prior":
+        doc["window_s"] = opts.timecode_window_s
+        doc["band"] = "automatic" if fallback else "timecode_window"
+        if fallback:
+            doc["fallback_reason"] = f"the timecode window leaves no alignment path ({fallback}); " \
+                                     "pass 1 searched the automatic band instead"
+    off = np.abs(hand_time - line) > DEPARTURE_S
+    off &= ~np.isnan(hand_time)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], off.astype(np.int8), [0]])))
+    doc["departures"] = [[int(a), int(b) - 1] for a, b in zip(edges[::2], edges[1::2])]
+    doc["departure_threshold_s"] = DEPARTURE_S
     return doc
 
 
@@ -344,7 +399,8 @@ def splice_files(body_path, hand_path, constraints=None, options=None,
     check_files(body_path, hand_path, options)  # and what exceeds the limits before the rows are
     body, hand = read_clips([(body_path, opts.body_take, "body clip"), (hand_path, opts.hand_take, "hand clip")])
     read_s = time.perf_counter() - started
-    result = splice_motions(body.motion, hand.motion, constraints, opts, progress, (body.start_s, hand.start_s))
+    result = splice_motions(body.motion, hand.motion, constraints, opts, progress, (body.start_s, hand.start_s),
+                            (body.timecode, hand.timecode))
     result.formats = {"body": body.format, "hand": hand.format}
     result.output_format = output_format(opts.output_format, body.format)
     result.timings = {"read": read_s, **result.timings}

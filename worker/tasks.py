@@ -132,7 +132,8 @@ def _splice(settings: LifecycleSettings, records: Records, store: BlobStore, rec
     prefix = output_prefix(job_id, token)
     with tempfile.TemporaryDirectory(prefix="handsplice-") as tmp:
         out = Path(tmp) / f"result{SUFFIX[result.output_format]}"
-        write_motion(result.motion, out, result.output_format, start_s=result.start_s.get("body"))
+        write_motion(result.motion, out, result.output_format, start_s=result.start_s.get("body"),
+                     timecode=result.frame_timecode)
         with open(out, "rb") as f:
             store.put(f"{prefix}/result.bvh", f)
     store.put(f"{prefix}/alignment.json", json.dumps(result.alignment).encode())

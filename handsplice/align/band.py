@@ -37,10 +37,20 @@ def sakoe_chiba(n: int, m: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"radius must be >= 0, got {radius}")
     if n == 1:
         return np.zeros(1, np.int64), np.full(1, m, np.int64)
-    centre = np.arange(n) * (m - 1) / (n - 1)
-    nearest = np.rint(centre).astype(np.int64)
-    lo = np.minimum(np.ceil(centre - radius).astype(np.int64), nearest).clip(0, m - 1)
-    hi = np.maximum(np.floor(centre + radius).astype(np.int64) + 1, nearest + 1).clip(1, m)
+    return around_line(np.arange(n) * (m - 1) / (n - 1), m, radius)
+
+
+def around_line(centre: np.ndarray, m: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Columns within `radius` of a line given as a fractional column per row (the diagonal, or
+    a timecode line, which may leave the grid: its rows then keep the nearest edge column).
+    Each row keeps its nearest column and reaches the next row's first, so a line that jumps
+    (dropped frames) still holds a path."""
+    if radius < 0:
+        raise ValueError(f"radius must be >= 0, got {radius}")
+    centre = np.asarray(centre, dtype=np.float64)
+    nearest = np.rint(centre).clip(0, m - 1).astype(np.int64)
+    lo = np.minimum(np.ceil(centre - radius).clip(-1, m), nearest).astype(np.int64).clip(0, m - 1)
+    hi = np.maximum(np.floor(centre + radius).clip(-1, m) + 1, nearest + 1).astype(np.int64).clip(1, m)
     return _connect(lo, hi)
 
 

@@ -1,6 +1,6 @@
 """Time grids of the passes, and their search bands: the automatic band of pass 1 (and of the
-capture-frame search), widened where a constraint lies outside it, and every band reshaped by
-the constraints."""
+capture-frame search), narrowed to the timecode window where both takes carry a timecode,
+widened where a constraint lies outside it, and every band reshaped by the constraints."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import numpy as np
 from handsplice.align import band as bands
 from handsplice.align.constraints import Knot, band_restrictions, describe
 from handsplice.align.settings import Settings, TimeConstraints
+from handsplice.errors import ConstraintError
 
 
 def grid_rate(n_frames: int, fps: float, rate: float) -> float:
@@ -70,8 +71,42 @@ def widened(lo, hi, m: int, ks: list[Knot], rate: float, radius: int) -> tuple[n
 
 def pass1_band(n: int, m: int, s: Settings, ks: list[Knot], c: TimeConstraints,
                rate: float) -> tuple[np.ndarray, np.ndarray]:
-    """The band of pass 1 and of the capture-frame search: automatic, widened to every knot,
-    reshaped by the knots."""
+    """The band of pass 1 and of the capture-frame search: automatic (narrowed to the timecode
+    window where that leaves a path), widened to every knot, reshaped by the knots."""
+    if c.timecode is not None:
+        band, _ = timecode_band(n, m, s, ks, c, rate)
+        if band is not None:
+            return band
     lo, hi, radius = automatic_band(n, m, s)
     lo, hi = widened(lo, hi, m, ks, rate, radius)
     return constraint_band(n, m, ks, c, rate, lo, hi, s.open_ends)
+
+
+def timecode_band(n: int, m: int, s: Settings, ks: list[Knot], c: TimeConstraints,
+                  rate: float) -> tuple[tuple[np.ndarray, np.ndarray] | None, str | None]:
+    """The automatic band within `window_s` of the timecode line, widened to the user's knots as
+    the automatic band is (a pin outside the window still steers the search), reshaped by the
+    knots; or None and why, where no path fits in it (the takes do not overlap on the timecode,
+    or fixed ends the line does not pass near)."""
+    prior = c.timecode
+    lo, hi, _ = automatic_band(n, m, s)
+    line = np.interp(np.arange(n) / rate, prior.body_t, prior.hand_t) * rate
+    radius = prior.window_s * rate
+    lo, hi = bands.intersect((lo, hi), bands.around_line(line, m, radius))
+    lo, hi = widened(lo, hi, m, ks, rate, int(math.ceil(radius)))
+    try:
+        return constraint_band(n, m, ks, c, rate, lo, hi, s.open_ends), None
+    except ConstraintError as e:
+        return None, str(e)
+
+
+def timecode_fits(n_body: int, body_fps: float, n_hand: int, hand_fps: float, ks: list[Knot],
+                  c: TimeConstraints, s: Settings) -> str | None:
+    """Why the timecode window leaves no path on the capture-frame search's or pass 1's grid
+    (the automatic band then stands in), or None where it fits on both."""
+    for fps in (s.search_fps, s.coarse_fps):
+        rate = grid_rate(n_body, body_fps, fps)
+        _, why = timecode_band(grid_size(n_body, body_fps, rate), grid_size(n_hand, hand_fps, rate), s, ks, c, rate)
+        if why is not None:
+            return why
+    return None

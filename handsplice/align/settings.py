@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class Settings:
@@ -41,3 +43,14 @@ class TimeConstraints:
     region_labels: list[str] = field(default_factory=list)
     body_fps: float | None = None  # the clips' rates, to name moments in frames in messages
     hand_fps: float | None = None
+    timecode: TimecodePrior | None = None  # options.timecode=prior: pass 1 keeps near the timecode line
+
+
+@dataclass(frozen=True)
+class TimecodePrior:
+    """The timecode line as plain data: `hand_t[i]` is the hand-clip time (s) sharing a timecode
+    with body-clip time `body_t[i]` (s, increasing); pass 1 searches within `window_s` of it."""
+
+    body_t: np.ndarray
+    hand_t: np.ndarray
+    window_s: float = 2.0

@@ -7,8 +7,11 @@ count are capped, and only the few top-level sections needed are descended into.
 from __future__ import annotations
 
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from handsplice.errors import FormatError
 
@@ -20,6 +23,7 @@ _MAX_NODES = 2_000_000
 _TIME_MODES = {1: 120.0, 2: 100.0, 3: 60.0, 4: 50.0, 5: 48.0, 6: 30.0, 7: 30.0, 8: 29.97, 9: 29.97,
                10: 25.0, 11: 24.0, 12: 1000.0, 13: 23.976, 15: 96.0, 16: 72.0, 17: 59.94, 18: 119.88}
 _WANTED = {"GlobalSettings", "Objects", "Connections", "Takes"}
+_ARRAYS = {b"f": "<f4", b"d": "<f8", b"l": "<i8", b"i": "<i4", b"b": "?"}
 _SCALARS = {b"Y": ("<h", 2), b"C": ("<?", 1), b"I": ("<i", 4), b"F": ("<f", 4), b"D": ("<d", 8), b"L": ("<q", 8)}
 
 
@@ -63,6 +67,8 @@ class _Node:
 
 
 class _Reader:
+    arrays = 0  # decode array properties of up to this many elements (0: skip every array)
+
     def __init__(self, f, size: int, source: str):
         self.f, self.size, self.source = f, size, source
         self.nodes = 0
@@ -119,9 +125,16 @@ class _Reader:
             raw = self.read(n)
             return raw.decode("utf-8", errors="replace") if kind == b"S" else raw
         if kind in (b"f", b"d", b"l", b"i", b"b"):
-            _, _, n = struct.unpack("<III", self.read(12))
-            self.f.seek(n, 1)  # arrays are never needed here
-            return None
+            count, encoding, n = struct.unpack("<III", self.read(12))
+            if not self.arrays or count > self.arrays:
+                self.f.seek(n, 1)  # arrays are skipped unless asked for (fbx_timecode reads key arrays)
+                return None
+            raw = self.read(n)
+            try:
+                raw = zlib.decompress(raw) if encoding == 1 else raw
+                return np.frombuffer(raw, dtype=_ARRAYS[kind], count=count)
+            except (zlib.error, ValueError):
+                raise self.fail("a corrupt array") from None
         raise self.fail(f"unknown property type {kind!r}")
 
 

@@ -59,6 +59,7 @@ class Clip:
     format: str
     take: Take | None = None
     takes: list[Take] = field(default_factory=list)
+    timecode: np.ndarray | None = None  # each frame's timecode (s), where the file has one per frame
 
     @property
     def start_s(self) -> float | None:
@@ -266,22 +267,33 @@ def read_clips(requests: list[tuple[str | Path, str | None, str]]) -> list[Clip]
             found = usd.usd_takes(path)
             takes = [Take(t.name, t.start / t.fps, t.end / t.fps) for t in found]
             chosen = choose_take(takes, take, where)
-            motion, _ = usd.read_usd(path, chosen.name if chosen else None)
-            clips[k] = Clip(motion, fmt, chosen, takes)
+            motion, info = usd.read_usd(path, chosen.name if chosen else None)
+            clips[k] = Clip(motion, fmt, chosen, takes, _per_frame(info.timecode, motion))
     if fbx_jobs:
+        from handsplice.motion.fbx_timecode import read_timecode
+
         motions = fbx.read_fbx_many([r for _, r, _, _ in fbx_jobs])
-        for (k, _, takes, chosen), motion in zip(fbx_jobs, motions):
-            clips[k] = Clip(motion, "fbx", chosen, takes)
+        for (k, request, takes, chosen), motion in zip(fbx_jobs, motions):
+            fps = request.info.fps or 1.0 / motion.frame_time
+            timecode = read_timecode(request.path, request.take, fbx.frame_times(request.take, fps), fps)
+            clips[k] = Clip(motion, "fbx", chosen, takes, _per_frame(timecode, motion))
     return clips  # type: ignore[return-value]
+
+
+def _per_frame(timecode: np.ndarray | None, motion: Motion) -> np.ndarray | None:
+    """A per-frame timecode that has one value for each frame of the motion read, else none."""
+    return timecode if timecode is not None and len(timecode) == motion.n_frames else None
 
 
 def read_clip(path: str | Path, take: str | None = None, where: str | None = None) -> Clip:
     return read_clips([(path, take, where or str(path))])[0]
 
 
-def write_motion(motion: Motion, path: str | Path, fmt: str | None = None, start_s: float | None = None) -> None:
+def write_motion(motion: Motion, path: str | Path, fmt: str | None = None, start_s: float | None = None,
+                 timecode: np.ndarray | None = None) -> None:
     """Write `motion` as `fmt` (default: from the path's extension). `start_s`: the take's start
-    time to carry (FBX and USD; BVH has none)."""
+    time to carry; `timecode`: each frame's timecode (s) to carry on the root (FBX and USD; BVH
+    has neither)."""
     fmt = fmt or format_for_path(path)
     if fmt == "bvh":
         from handsplice.motion.bvh import write_bvh
@@ -291,6 +303,10 @@ def write_motion(motion: Motion, path: str | Path, fmt: str | None = None, start
         from handsplice.motion.fbx import write_fbx
 
         write_fbx(motion, path, start_s=start_s)
+        if timecode is not None:
+            from handsplice.motion.fbx_timecode import write_timecode
+
+            write_timecode(path, timecode, motion.fps)
     elif fmt in ("usd", "usda", "usdz"):
         from handsplice.motion.usd import write_usd
 
@@ -298,6 +314,6 @@ def write_motion(motion: Motion, path: str | Path, fmt: str | None = None, start
         wanted = {"usd": (".usd", ".usdc"), "usda": (".usda",), "usdz": (".usdz",)}[fmt]
         if target.suffix.lower() not in wanted:  # pxr picks the layer kind from the extension
             raise FormatError(f"a {fmt} file needs the extension {wanted[0]}", where=str(path))
-        write_usd(motion, target, start_time_code=(start_s or 0.0) * motion.fps)
+        write_usd(motion, target, start_time_code=(start_s or 0.0) * motion.fps, timecode=timecode)
     else:
         raise FormatError(f"unknown output format {fmt!r}: use one of {', '.join(FORMATS)}", code="format_unknown")

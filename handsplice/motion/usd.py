@@ -9,7 +9,11 @@ rotation survives to ~1e-5 degree, a translation to half a float32 ulp (6e-8 of 
 Takes: every SkelAnimation prim on the stage is one, named by its path. Writing also stores
 `handsplice:channels` (each joint's BVH channel layout) and `handsplice:endSites`, so a clip
 written here reads back with the channels it had; a foreign stage gets ZXY rotations on every
-joint and positions on the root and on joints whose translation moves."""
+joint and positions on the root and on joints whose translation moves.
+
+Timecode: USD has no standard place for SMPTE timecode (its "time codes" are frame numbers), so
+a per-frame timecode is our own `double handsplice:timecode` on the SkelAnimation, time-sampled
+at each frame: seconds since midnight, H*3600 + M*60 + S + F / rate."""
 
 from __future__ import annotations
 
@@ -33,8 +37,10 @@ class UsdTake:
     start: float  # first time code
     end: float  # last time code
     fps: float  # timeCodesPerSecond
+    timecode: np.ndarray | None = None  # each frame's timecode (s): the animation's handsplice:timecode
 
 
+TIMECODE = "handsplice:timecode"
 _KINDS = {b"PXR-USDC": ".usdc", b"#usda": ".usda", b"PK\x03\x04": ".usdz"}
 
 
@@ -169,7 +175,11 @@ def _read_stage(stage, path, take):
     end_sites = json.loads(ends_attr.Get()) if ends_attr and ends_attr.Get() else [None] * n
     motion = motion_from_transforms(names, parents, offsets, rot, trans, 1.0 / fps, layouts, end_sites,
                                     name=Path(path).stem)
-    return motion, UsdTake(str(anim_prim.GetPath()), float(start), float(end), fps)
+    tc_attr = anim_prim.GetAttribute(TIMECODE)
+    timecode = None
+    if tc_attr and tc_attr.GetNumTimeSamples():
+        timecode = np.array([tc_attr.Get(float(t)) for t in frames], dtype=np.float64)
+    return motion, UsdTake(str(anim_prim.GetPath()), float(start), float(end), fps, timecode)
 
 
 def _parents(joint_paths: list[str], source: str) -> list[int]:
@@ -202,8 +212,10 @@ def _joint_paths(motion: Motion) -> list[str]:
     return tokens
 
 
-def write_usd(motion: Motion, path: str | Path, start_time_code: float = 0.0) -> None:
-    """Write `motion` as one SkelRoot/Skeleton/SkelAnimation; .usda text, .usdc binary, .usdz package."""
+def write_usd(motion: Motion, path: str | Path, start_time_code: float = 0.0,
+              timecode: np.ndarray | None = None) -> None:
+    """Write `motion` as one SkelRoot/Skeleton/SkelAnimation; .usda text, .usdc binary, .usdz
+    package; `timecode`: each frame's timecode (s), as handsplice:timecode."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 
     path = Path(path)
@@ -244,10 +256,13 @@ def write_usd(motion: Motion, path: str | Path, start_time_code: float = 0.0) ->
     trans = local_translations(motion).astype(np.float32)
     anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((len(motion.joints), 3), dtype=np.float16)))
     rot_attr, trans_attr = anim.CreateRotationsAttr(), anim.CreateTranslationsAttr()
+    tc_attr = anim.GetPrim().CreateAttribute(TIMECODE, Sdf.ValueTypeNames.Double) if timecode is not None else None
     for f in range(motion.n_frames):
         t = Usd.TimeCode(start_time_code + f)
         rot_attr.Set(Vt.QuatfArray.FromNumpy(rot[f]), t)
         trans_attr.Set(Vt.Vec3fArray.FromNumpy(trans[f]), t)
+        if tc_attr is not None:
+            tc_attr.Set(float(timecode[f]), t)
     stage.GetRootLayer().Save()
     if package:
         try:
