@@ -31,6 +31,15 @@ def test_several_takes_without_a_choice_is_422_listing_them(service, mocap_dir):
         assert r.status_code == 422 and r.json()["code"] == "take_not_found", r.text
 
 
+def test_a_negative_timecode_window_is_422(service, mocap_dir):
+    body, hand = (mocap_dir / QUATERNIUS).read_bytes(), (mocap_dir / HAND).read_bytes()
+    with service.client() as c:
+        r = c.post("/v1/jobs", files=parts("q.fbx", body, hand, options={"side": "right", "body_take": "Idle",
+                                                                          "timecode_window_s": -1}))
+        assert r.status_code == 422, r.text
+        assert r.json()["code"] == "options_invalid" and "timecode_window_s" in r.json()["message"]
+
+
 def test_usd_body_to_usda_result_with_its_content_type(service, mocap_dir, tmp_path):
     src = read_clip(mocap_dir / "body_bandai_dataset-2_wave-right-hand_normal_001.bvh").motion
     write_motion(src, tmp_path / "body.usdc")

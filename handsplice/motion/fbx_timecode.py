@@ -253,10 +253,9 @@ def write_timecode(path: str | Path, timecode: np.ndarray, fps: float) -> None:
     children = {c[1] for c in links if c[0] == "OO" and c[1] in bones and c[2] in bones}
     model_id = min(bones - children)  # the bone no bone is the parent of (one skeleton)
     layer_id = next(p[0] for o, p in decoded if o.name == b"AnimationLayer")
-    stack = next(p for o, p in decoded if o.name == b"AnimationStack")
-    stack_props = {c.decoded()[0]: c.decoded() for c in next(o for o, p in decoded if p is stack)
-                   .child(b"Properties70").children}
-    start = stack_props["LocalStart"][4]
+    stack_p70 = next(o for o in objects.children if o.name == b"AnimationStack").child(b"Properties70")
+    stack_props = {p[0]: p for p in (c.decoded() for c in (stack_p70.children if stack_p70 else []))}
+    start = stack_props.get("LocalStart", [0] * 5)[4]  # absent: the template's default, 0
     keys = start + np.round(np.arange(len(timecode)) / fps * KTIME_PER_SECOND).astype(np.int64)
     used = {p[0] for _, p in decoded if p and isinstance(p[0], int)}
     next_id = max(used, default=0) + 1
