@@ -47,6 +47,7 @@ class SpliceResult:
     start_s: dict[str, float | None] = field(default_factory=dict)  # each take's start time, if the file has one
     frame_timecode: np.ndarray | None = None  # the body file's per-frame timecode (s), carried into the output
     output_format: str = "bvh"  # options.output_format, else the body file's format
+    hand: Motion | None = None  # the hand clip as read (splice_files), e.g. for a BVH preview of an FBX one
 
 
 def _validated(model, value, error, where: str):
@@ -402,6 +403,7 @@ def splice_files(body_path, hand_path, constraints=None, options=None,
     result = splice_motions(body.motion, hand.motion, constraints, opts, progress, (body.start_s, hand.start_s),
                             (body.timecode, hand.timecode))
     result.formats = {"body": body.format, "hand": hand.format}
+    result.hand = hand.motion
     result.output_format = output_format(opts.output_format, body.format)
     result.timings = {"read": read_s, **result.timings}
     result.alignment["timings_s"] = {k: round(v, 4) for k, v in result.timings.items()}

@@ -50,6 +50,21 @@ def report_key(rec: JobRecord, name: str) -> str:
     return f"{_outputs(rec)}/report/{name}"
 
 
+PREVIEW_PARTS = ("result", "hand")
+
+
+def preview_key(outputs: str, part: str) -> str:
+    """The BVH copy of the result or the hand clip, written where that file is FBX or USD, for
+    the QC page's viewer (which plays BVH): the API never loads Blender to convert one."""
+    return f"{outputs}/preview/{part}.bvh"
+
+
+def preview_keys(rec: JobRecord, part: str) -> list[str]:
+    """Where the BVH to show for `part` is, best first: the preview, else the file itself."""
+    own = result_key(rec) if part == "result" else HAND_KEY.format(id=rec.id)
+    return [preview_key(_outputs(rec), part), own]
+
+
 def rq_id(job_id: str, token: str | None) -> str:
     """RQ's job id for one attempt: each attempt is its own delivery, so a stale one never
     overwrites (or is mistaken for) the current one."""

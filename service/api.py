@@ -342,6 +342,18 @@ def get_input(job_id: str, part: Literal["body", "hand"], c: C, who: P):
     return _download(c, key, "application/octet-stream", name, job_id, missing=("inputs_missing", f"the {part} input"))
 
 
+@v1.get("/jobs/{job_id}/preview/{part}", responses={**RESULT_ERRORS, 200: {"description": "BVH text.",
+        "content": {"text/plain": {}}}}, response_class=StreamingResponse,
+        summary="The result or the hand clip as BVH, for viewers (the QC page)")
+def get_preview(job_id: str, part: Literal["result", "hand"], c: C, who: P):
+    """The file itself where it is BVH; a BVH copy written by the worker where it is FBX or USD
+    (joint names, rest offsets and every frame's channels as the splice read or wrote them)."""
+    rec = _finished(c, job_id, who)
+    keys = jobs.preview_keys(rec, part)
+    key = next((k for k in keys if c.store.exists(k)), keys[-1])
+    return _download(c, key, "text/plain; charset=utf-8", None, job_id, missing=("result_missing", f"the {part} preview"))
+
+
 @v1.get("/jobs/{job_id}/alignment", responses={**RESULT_ERRORS, 200: {"description": "Alignment JSON (as the CLI's --alignment).",
         "content": {"application/json": {}}}}, response_class=StreamingResponse, summary="Download the alignment")
 def get_alignment(job_id: str, c: C, who: P):

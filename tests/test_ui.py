@@ -239,6 +239,29 @@ def test_job_page_draws_both_clips_and_follows_the_frame(service, wave_job, watc
     w.check()
 
 
+def test_fbx_hand_with_a_warp_per_hand_plays_and_draws_both_curves(service, mocap_dir, watched):
+    """An FBX hand clip (both hands, one warp each): the viewer plays the worker's BVH copy of it,
+    and the plot draws each hand's warp in its own colour."""
+    pytest.importorskip("bpy", reason="FBX needs the fbx extra (Blender as a module)")
+    options = {"side": "both", "per_side_warp": True, "endpoints": "open", "hand_take": "Idle"}
+    with service.client() as c:
+        job, _ = wait_done(c, submit(c, mocap_dir, body=WAVE, hand="body_quaternius_animated_human_2017.fbx",
+                                     options=options), timeout=300)
+        assert job["status"] == "succeeded", job
+        preview = c.get(f"/v1/jobs/{job['id']}/preview/hand")
+        alignment = c.get(job["links"]["alignment"]).json()
+    assert preview.status_code == 200 and preview.text.startswith("HIERARCHY")
+    assert sorted(alignment["warps"]) == ["left", "right"]
+    w = watched()
+    page = open_job(w, service, job["id"])
+    assert drawn_pixels(pixels(page.locator("#hand-view").screenshot())) > 500, "FBX hand clip not drawn"
+    plot = pixels(page.locator("#warp").screenshot())
+    for name, rgb in (("first hand", (0x7f, 0xd1, 0xff)), ("second hand", (0x9d, 0xff, 0x8a))):
+        near = (np.abs(plot - np.array(rgb)).sum(axis=2) < 40).sum()
+        assert near > 200, f"the {name}'s warp curve is not drawn ({near} pixels of its colour)"
+    w.check()
+
+
 def test_pin_and_resubmit_makes_a_linked_job_that_honours_it(service, mocap_dir, wave_job, watched):
     with service.client() as c:
         free = c.get(wave_job["links"]["alignment"]).json()["hand_frame_for_body_frame"][100]

@@ -22,7 +22,7 @@ from rq.timeouts import JobTimeoutException
 from api_schema.jobs import JobError
 from handsplice.errors import HandspliceError
 from lifecycle import attempts
-from lifecycle.jobs import BODY_KEY, HAND_KEY, output_prefix, records_for
+from lifecycle.jobs import BODY_KEY, HAND_KEY, output_prefix, preview_key, records_for
 from lifecycle.records import JobRecord, Records
 from lifecycle.settings import LifecycleSettings, get_settings
 from lifecycle.storage import BlobStore, local_file, make_store
@@ -112,6 +112,7 @@ def _discard(store: BlobStore, prefix: str) -> None:
 
 
 def _splice(settings: LifecycleSettings, records: Records, store: BlobStore, rec: JobRecord, token: str, fail) -> dict:
+    from handsplice.motion.bvh import format_bvh
     from handsplice.motion.formats import SUFFIX, write_motion
     from handsplice.pipeline import splice_files
     from handsplice.report import render_report
@@ -136,6 +137,10 @@ def _splice(settings: LifecycleSettings, records: Records, store: BlobStore, rec
                      timecode=result.frame_timecode)
         with open(out, "rb") as f:
             store.put(f"{prefix}/result.bvh", f)
+    for part, motion, fmt in (("result", result.motion, result.output_format),
+                              ("hand", result.hand, result.formats.get("hand"))):
+        if fmt != "bvh" and motion is not None:  # the QC page plays BVH
+            store.put(preview_key(prefix, part), format_bvh(motion).encode())
     store.put(f"{prefix}/alignment.json", json.dumps(result.alignment).encode())
     plots = render_report(result)
     for name, png in plots.items():

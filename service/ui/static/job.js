@@ -248,6 +248,9 @@ function plotData() {
     confidence: Array.isArray(a.confidence) ? a.confidence : null,
     low: Array.isArray(a.low_confidence) ? a.low_confidence : null,
     constraints: S.items,
+    sides: Object.entries(a.warps || {})
+      .filter(([, w]) => Array.isArray(w.hand_frame_for_body_frame))
+      .map(([name, w]) => ({ name, warp: w.hand_frame_for_body_frame })),
   };
 }
 
@@ -311,8 +314,8 @@ function clipView(canvas, text, color, what) {
 
 async function loadPlayer() {
   const [result, hand, alignment] = await Promise.all([
-    api(S.job.links.result).then((r) => r.text()),
-    api(`/v1/jobs/${encodeURIComponent(jobId)}/inputs/hand`).then((r) => r.text()),
+    api(`/v1/jobs/${encodeURIComponent(jobId)}/preview/result`).then((r) => r.text()),
+    api(`/v1/jobs/${encodeURIComponent(jobId)}/preview/hand`).then((r) => r.text()),
     apiJson(S.job.links.alignment),
   ]);
   $("player").hidden = false;

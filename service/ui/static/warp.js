@@ -7,6 +7,7 @@ const BAND = 12; // confidence band height, px, under the plot
 const COLORS = {
   grid: "#2c3442", axis: "#8a94a6", curve: "#7fd1ff", low: "rgba(255, 170, 60, 0.18)", lowEdge: "#ffaa3c",
   applied: "#e8e8e8", added: "#ff5cd1", cursor: "#ffe066", picked: "#ff5cd1",
+  sides: ["#7fd1ff", "#9dff8a"],
 };
 
 function niceStep(range, ticks) {
@@ -34,7 +35,8 @@ export class WarpPlot {
   }
 
   // warp: hand frame (or null) per body frame; confidence: [0..1 or null] per body frame, or null;
-  // low: [[first, last], ...] body frames, or null; constraints: [{kind, body, hand, tolerance, added}].
+  // low: [[first, last], ...] body frames, or null; constraints: [{kind, body, hand, tolerance, added}];
+  // sides: [{name, warp}] when each hand has a warp of its own (else empty: `warp` is the only curve).
   setData(data) {
     this.data = data;
     this.draw();
@@ -98,21 +100,33 @@ export class WarpPlot {
     }
     this._axes(g, p);
 
-    g.strokeStyle = COLORS.curve;
+    const curves = d.sides && d.sides.length > 1 ? d.sides : [{ name: null, warp: d.warp }];
+    curves.forEach((curve, i) => this._curve(g, curve.warp, curves.length > 1 ? COLORS.sides[i % 2] : COLORS.curve));
+    if (curves.length > 1) {
+      g.textAlign = "left";
+      curves.forEach((curve, i) => {
+        g.fillStyle = COLORS.sides[i % 2];
+        g.fillText(`${curve.name} hand`, p.x0 + 8, p.y0 + 14 + 14 * i);
+      });
+    }
+
+    for (const k of d.constraints) this._constraint(g, k);
+    this._band(g, p);
+    this._cursor(g, p);
+  }
+
+  _curve(g, warp, color) {
+    g.strokeStyle = color;
     g.lineWidth = 1.5;
     g.beginPath();
     let drawing = false;
-    d.warp.forEach((hand, body) => {
+    warp.forEach((hand, body) => {
       if (hand === null) return (drawing = false);
       const x = this._x(body), y = this._y(hand);
       drawing ? g.lineTo(x, y) : g.moveTo(x, y);
       drawing = true;
     });
     g.stroke();
-
-    for (const k of d.constraints) this._constraint(g, k);
-    this._band(g, p);
-    this._cursor(g, p);
   }
 
   _axes(g, p) {
