@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from handsplice.align.band import around_path, intersect, sakoe_chiba, with_constraints
+from handsplice.align.band import around_path, sakoe_chiba, with_constraints
 from handsplice.align.dtw import band_cost, dtw, full_band
 from handsplice.errors import ConstraintError
 
@@ -153,12 +153,6 @@ def test_around_path_fills_rows_a_coarse_path_skips():
     np.testing.assert_array_equal(lo, [0, 0, 4, 4, 6])
     np.testing.assert_array_equal(hi, [1, 5, 5, 7, 7])
     with_constraints(lo, hi, m=8, open_end=True)
-
-
-def test_intersect():
-    lo, hi = intersect((np.array([0, 1]), np.array([3, 4])), (np.array([1, 0]), np.array([2, 5])))
-    np.testing.assert_array_equal(lo, [1, 1])
-    np.testing.assert_array_equal(hi, [2, 4])
 
 
 def test_pin_clips_rows_before_and_after():

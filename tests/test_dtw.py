@@ -4,7 +4,7 @@ from hypothesis import given, settings, strategies as st
 from scipy.spatial.transform import Rotation
 
 from handsplice.align.dtw import (
-    band_cost, band_offsets, dtw, dtw_cost, full_band, unpack_band, warm_up,
+    band_cost, band_offsets, dtw, dtw_cost, full_band, warm_up,
 )
 from handsplice.errors import ConstraintError
 
@@ -20,8 +20,6 @@ def local_cost(x, y, metric):
             e = x[i] - y[j]
             if metric == "sqeuclidean":
                 c[i, j] = float(e @ e)
-            elif metric == "euclidean":
-                c[i, j] = float(np.sqrt(e @ e))
             elif metric == "l1":
                 c[i, j] = float(np.abs(e).sum())
             else:
@@ -57,13 +55,15 @@ def brute_dtw(c, lo, hi, open_begin, open_end):
 def banded_problem(draw):
     n = draw(st.integers(1, 7))
     m = draw(st.integers(1, 7))
-    metric = draw(st.sampled_from(["sqeuclidean", "euclidean", "l1", "quat_angle"]))
+    metric = draw(st.sampled_from(["sqeuclidean", "l1", "quat_angle"]))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     if metric == "quat_angle":
         x, y = Rotation.random(n, rng).as_quat(), Rotation.random(m, rng).as_quat()
-    elif metric == "l1":
+    elif metric == "l1":  # pass 1's kind: ternary signs (ties), sometimes beside a float value
         d = draw(st.integers(1, 3))
         x, y = rng.integers(-1, 2, (n, d)) * 1.5, rng.integers(-1, 2, (m, d)) * 1.5
+        if draw(st.booleans()):
+            x, y = np.hstack([x, rng.normal(size=(n, 1))]), np.hstack([y, rng.normal(size=(m, 1))])
     else:
         d = draw(st.integers(1, 3))
         x, y = rng.normal(size=(n, d)), rng.normal(size=(m, d))
@@ -105,11 +105,16 @@ def test_distance_matches_brute_force_and_path_is_valid(problem):
     n, m = len(x), len(y)
     c = local_cost(x, y, metric)
     expected = brute_dtw(c, lo, hi, open_begin, open_end)
+
+    def run():  # as the pipeline runs each metric: dtw() on features, or pass 2's packed costs
+        if metric == "quat_angle":
+            return dtw_cost(band_cost(x, y, lo, hi, metric), lo, hi, m, open_begin, open_end)
+        return dtw(x, y, lo, hi, metric, open_begin, open_end)
     if not np.isfinite(expected):
         with pytest.raises(ConstraintError):
-            dtw(x, y, lo, hi, metric, open_begin, open_end)
+            run()
         return
-    r = dtw(x, y, lo, hi, metric, open_begin, open_end)
+    r = run()
     assert r.distance == pytest.approx(expected, rel=1e-9, abs=1e-12)
     check_path(r.path, lo, hi, n, m, open_begin, open_end)
     assert c[r.path[:, 0], r.path[:, 1]].sum() == pytest.approx(r.distance, rel=1e-9, abs=1e-12)
@@ -117,9 +122,7 @@ def test_distance_matches_brute_force_and_path_is_valid(problem):
 
     packed = band_cost(x, y, lo, hi, metric)
     inside = (lo[:, None] <= np.arange(m)) & (np.arange(m) < hi[:, None])
-    dense = unpack_band(packed, lo, hi, m)
-    assert np.all(np.isinf(dense[~inside]))
-    np.testing.assert_allclose(dense[inside], c[inside], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(packed, c[inside], rtol=1e-12, atol=1e-12)  # row after row
     r2 = dtw_cost(packed, lo, hi, m, open_begin, open_end)
     assert r2.distance == r.distance
     np.testing.assert_array_equal(r2.path, r.path)
@@ -156,15 +159,14 @@ def test_open_ends_skip_hand_lead_in_and_lead_out():
 
 def test_quat_angle_is_the_rotation_angle_and_ignores_quaternion_sign():
     q = Rotation.from_euler("z", [[0.0], [0.3], [1.2]]).as_quat()
-    c = unpack_band(band_cost(q, np.vstack([q[:1], -q[1:2]]), *full_band(3, 2), metric="quat_angle"),
-                    *full_band(3, 2), m=2)
+    c = band_cost(q, np.vstack([q[:1], -q[1:2]]), *full_band(3, 2), metric="quat_angle").reshape(3, 2)
     np.testing.assert_allclose(c, [[0.0, 0.3], [0.3, 0.0], [1.2, 0.9]], atol=1e-7)
 
 
 def test_l1_on_weighted_ternary_signs():
     x = np.array([[1, -1, 0], [0, 1, 1]]) * np.array([2.0, 1.0, 0.5])
     y = np.array([[1, 1, 0], [0, 1, -1]]) * np.array([2.0, 1.0, 0.5])
-    c = unpack_band(band_cost(x, y, *full_band(2, 2), metric="l1"), *full_band(2, 2), m=2)
+    c = band_cost(x, y, *full_band(2, 2), metric="l1").reshape(2, 2)
     np.testing.assert_allclose(c, [[2.0, 2.0 + 2.0 + 0.5], [2.0 + 0.5, 1.0]])
 
 
@@ -209,8 +211,10 @@ def test_bad_arguments_are_rejected():
     lo, hi = full_band(3, 3)
     with pytest.raises(ValueError, match="metric"):
         dtw(np.zeros(3), np.zeros(3), lo, hi, metric="cosine")
+    with pytest.raises(ValueError, match="metric"):  # pass 2's cost: band_cost, then dtw_cost
+        dtw(np.zeros((3, 4)), np.zeros((3, 4)), lo, hi, metric="quat_angle")
     with pytest.raises(ValueError, match="quaternions"):
-        dtw(np.zeros((3, 3)), np.zeros((3, 3)), lo, hi, metric="quat_angle")
+        band_cost(np.zeros((3, 3)), np.zeros((3, 3)), lo, hi, metric="quat_angle")
     with pytest.raises(ValueError, match="NaN"):
         dtw(np.array([0.0, np.nan, 1.0]), np.zeros(3), lo, hi)
     with pytest.raises(ValueError, match="one value per band cell"):

@@ -1,12 +1,11 @@
 """Multi-resolution DTW against exact banded DTW, and the fast kernel paths it runs on (the
-wavefront and the bit-packed signs must give exactly what the plain row-major kernel gives)."""
+wavefront and the anti-diagonal kernel must give exactly what the plain row-major kernel gives)."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.ndimage import gaussian_filter1d
-from scipy.spatial.transform import Rotation
 
 from handsplice.align import dtw as kernel
 from handsplice.align.band import sakoe_chiba, with_constraints
@@ -53,16 +52,15 @@ def wide_problem(draw):
     """Bands wide enough for the wavefront (rows of 48+ cells), with ragged edges."""
     n, m = draw(st.integers(5, 90)), draw(st.integers(50, 140))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    kind = draw(st.sampled_from(["normal", "ternary", "ties", "averaged signs"]))
+    kind = draw(st.sampled_from(["normal", "ternary", "pass 1"]))
     d = draw(st.integers(1, 13))
     if kind == "normal":
         x, y = rng.normal(size=(n, d)), rng.normal(size=(m, d))
-    elif kind == "averaged signs":  # multires' coarse levels: signs averaged over 2, 4, 8 frames
-        k = draw(st.sampled_from([2, 4, 8]))
-        x, y = rng.integers(-k, k + 1, (n, d)) / k, rng.integers(-k, k + 1, (m, d)) / draw(st.sampled_from([1, k]))
-    else:
+    else:  # ternary signs (many ties), and pass 1's features: signs beside weighted float values
         x, y = rng.integers(-1, 2, (n, d)).astype(float), rng.integers(-1, 2, (m, d)).astype(float)
-    metric = "l1" if kind in ("ternary", "averaged signs") else draw(st.sampled_from(["sqeuclidean", "l1"]))
+        if kind == "pass 1":
+            x, y = np.hstack([x, 2 * rng.normal(size=(n, 3))]), np.hstack([y, 2 * rng.normal(size=(m, 3))])
+    metric = "l1" if kind != "normal" else draw(st.sampled_from(["sqeuclidean", "l1"]))
     band = draw(st.sampled_from(["full", "ragged", "monotone"]))
     if band == "full":
         lo, hi = full_band(n, m)
@@ -77,7 +75,7 @@ def wide_problem(draw):
 
 @settings(max_examples=60, deadline=None)
 @given(wide_problem())
-def test_fast_kernels_and_bit_packed_signs_equal_the_row_major_kernel(problem):
+def test_fast_kernels_equal_the_row_major_kernel(problem):
     x, y, lo, hi, metric, open_begin, open_end = problem
     try:
         ref = with_kernel("rows", dtw, x, y, lo, hi, metric, open_begin, open_end)
@@ -94,12 +92,8 @@ def test_fast_kernels_and_bit_packed_signs_equal_the_row_major_kernel(problem):
     packed = dtw_cost(cost, lo, hi, len(y), open_begin, open_end)
     assert packed.distance == ref.distance
     np.testing.assert_array_equal(packed.path, ref.path)
-    c = kernel.unpack_band(cost, lo, hi, len(y))
+    c = band_cost(x, y, *full_band(len(x), len(y)), metric).reshape(len(x), len(y))
     assert ref.distance == pytest.approx(brute_distance(c, lo, hi, open_begin, open_end), rel=1e-12)
-    if metric == "l1" and np.abs(x).max() <= 1 and np.abs(y).max() <= 1:  # bit-packed values, against floats
-        doubled = dtw(2 * x, 2 * y, lo, hi, metric, open_begin, open_end)
-        assert doubled.distance == 2 * fast.distance
-        np.testing.assert_array_equal(doubled.path, fast.path)
 
 
 def warped_pair(n: int, d: int, rng, stretch=(0.5, 1.6)):
@@ -181,12 +175,6 @@ def test_infeasible_band_is_a_constraint_error():
         dtw_multires(np.zeros(600), np.zeros(600), np.full(600, 10), np.full(600, 600), exact_cells=100)
 
 
-def test_coarsen_averages_pairs_and_keeps_quaternions_unit_and_sign_blind():
+def test_coarsen_averages_pairs_and_keeps_an_odd_last_frame():
     a = np.arange(10.0).reshape(5, 2)
-    np.testing.assert_allclose(coarsen(a, "sqeuclidean"), [[1, 2], [5, 6], [8, 9]])
-    q = Rotation.from_euler("z", [[0.0], [0.2], [0.4], [0.6]]).as_quat()
-    q[1] *= -1  # the same rotation
-    c = coarsen(q, "quat_angle")
-    np.testing.assert_allclose(np.linalg.norm(c, axis=1), 1.0)
-    angles = Rotation.from_quat(c).magnitude()
-    np.testing.assert_allclose(angles, [0.1, 0.5], atol=1e-6)
+    np.testing.assert_allclose(coarsen(a), [[1, 2], [5, 6], [8, 9]])

@@ -78,13 +78,6 @@ def around_path(path, n: int, m: int, radius: int) -> tuple[np.ndarray, np.ndarr
     return _connect(lo, hi)
 
 
-def intersect(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Cells in both bands (may be infeasible: pass the result through with_constraints)."""
-    if len(a[0]) != len(b[0]):
-        raise ValueError(f"bands have different lengths: {len(a[0])} and {len(b[0])}")
-    return np.maximum(a[0], b[0]).astype(np.int64), np.minimum(a[1], b[1]).astype(np.int64)
-
-
 def _restrictions(pins, rects, n: int, m: int, labels: Sequence[str]):
     """Each constraint as boxes (k, row0, row1, col_lo, col_hi), all inclusive, clipped to the grid."""
     out = []

@@ -9,9 +9,12 @@ asks for one. Long takes under a narrow band cost megabytes, not gigabytes.
 
 Speed (bench/kernels.py): on monotone bands with long anti-diagonals (Sakoe-Chiba, windows around
 a path) the DP runs diagonal by diagonal, each one a vector loop with no dependency chain; other
-bands advance four rows together as a wavefront, so four independent min+add chains overlap. l1
-over ternary signs (pass 1) and their averages compares bit-packed values with XOR + popcount. All kernels give the
-same distance and path, bit for bit, as the plain row-major loop.
+bands advance four rows together as a wavefront, so four independent min+add chains overlap. All
+kernels give the same distance and path, bit for bit, as the plain row-major loop.
+
+What the pipeline runs, and so all there is: dtw() with "sqeuclidean" (the capture-frame search)
+and "l1" (pass 1, signs beside float orientations), and band_cost() with "sqeuclidean" and
+"quat_angle" then dtw_cost() (pass 2).
 
 Recurrence (symmetric1): D[i, j] = c[i, j] + min(D[i-1, j], D[i, j-1], D[i-1, j-1]).
 Fixed ends: the path runs from (0, 0) to (n-1, m-1). open_begin: it may start at any column of
@@ -24,12 +27,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, types
-from numba.extending import intrinsic
+from numba import njit
 
 from handsplice.errors import ConstraintError
 
-METRICS = {"sqeuclidean": 0, "euclidean": 1, "l1": 2, "quat_angle": 3}
+METRICS = {"sqeuclidean": 0, "l1": 1, "quat_angle": 2}  # band_cost's; dtw() takes the first two
 _ROWS = 4  # rows per wavefront step (1: plain row-major, the benchmarks' reference)
 _DIAGONAL = True  # anti-diagonal kernel where it pays (False: benchmarks and tests of the others)
 
@@ -69,19 +71,6 @@ def check_band(lo, hi, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def unpack_band(packed: np.ndarray, lo: np.ndarray, hi: np.ndarray, m: int, fill: float = np.inf) -> np.ndarray:
-    """Dense (n, m) copy of a packed band array, `fill` outside the band (plots, small tests)."""
-    lo = np.asarray(lo, np.int64)
-    hi = np.asarray(hi, np.int64)
-    offs = band_offsets(lo, hi)
-    widths = hi - lo
-    out = np.full((len(lo), m), fill, dtype=np.float64)
-    rows = np.repeat(np.arange(len(lo)), widths)
-    cols = np.arange(offs[-1]) - np.repeat(offs[:-1] - lo, widths)
-    out[rows, cols] = packed
-    return out
-
-
 # ---------------------------------------------------------------------------------------------
 # kernels
 #
@@ -99,17 +88,6 @@ _DIAG_CHUNK = 128  # rows per cost chunk
 _DIAG, _UP, _LEFT, _START = 0, 1, 2, 3
 
 
-@intrinsic
-def _popcount(typingctx, x):
-    """LLVM's ctpop (one popcnt / vpopcntq instruction), which numba does not expose."""
-    if not isinstance(x, types.Integer):
-        return None
-
-    def codegen(context, builder, sig, args):
-        return builder.ctpop(args[0])
-    return x(x), codegen
-
-
 @njit(cache=True, nogil=True)
 def _row_cost(x, yt, i, jlo, jhi, metric, out):
     """out[k] = cost(x[i], y[jlo + k]); y is given transposed (d, m) so the loops over k are
@@ -117,7 +95,7 @@ def _row_cost(x, yt, i, jlo, jhi, metric, out):
     negative-index handling stays in the loop and makes it 2-3x slower.)"""
     w = jhi - jlo
     d = x.shape[1]
-    if metric == 3:  # quat_angle
+    if metric == 2:  # quat_angle
         xv = x[i, 0]
         yr = yt[0, jlo:jhi]
         for k in range(w):
@@ -130,7 +108,7 @@ def _row_cost(x, yt, i, jlo, jhi, metric, out):
         for k in range(w):
             a = abs(out[k])
             out[k] = 2.0 * np.arccos(a if a < 1.0 else 1.0)
-    elif metric == 2:  # l1
+    elif metric == 1:  # l1
         xv = x[i, 0]
         yr = yt[0, jlo:jhi]
         for k in range(w):
@@ -140,7 +118,7 @@ def _row_cost(x, yt, i, jlo, jhi, metric, out):
             yr = yt[t, jlo:jhi]
             for k in range(w):
                 out[k] += abs(xv - yr[k])
-    else:  # sqeuclidean, euclidean
+    else:  # sqeuclidean
         if d >= 4:
             xa, xb, xc, xd = x[i, 0], x[i, 1], x[i, 2], x[i, 3]
             ya, yb, yc, yd = yt[0, jlo:jhi], yt[1, jlo:jhi], yt[2, jlo:jhi], yt[3, jlo:jhi]
@@ -180,30 +158,6 @@ def _row_cost(x, yt, i, jlo, jhi, metric, out):
             for k in range(w):
                 e = xv - yr[k]
                 out[k] += e * e
-        if metric == 1:
-            for k in range(w):
-                out[k] = np.sqrt(out[k])
-
-
-@njit(cache=True, nogil=True)
-def _row_cost_bits(xb, ybt, i, jlo, jhi, scale, out):
-    """l1 between values on a grid of 1/k in [-1, 1] (k = 1: ternary signs; k = 2, 4, ...: signs
-    averaged over 2, 4, ... frames, multires' coarse levels), each as a thermometer code of 2k
-    bits: |a - b| = (bits that differ) / k, so one XOR + popcount per 64 bits. The sums are small
-    integers and scale = 1/k a power of two, hence exactly the float l1 of the values."""
-    w = jhi - jlo
-    xv = xb[i, 0]
-    yr = ybt[0, jlo:jhi]
-    for k in range(w):
-        out[k] = np.float64(_popcount(xv ^ yr[k]))
-    for t in range(1, xb.shape[1]):
-        xv = xb[i, t]
-        yr = ybt[t, jlo:jhi]
-        for k in range(w):
-            out[k] += np.float64(_popcount(xv ^ yr[k]))
-    if scale != 1.0:
-        for k in range(w):
-            out[k] *= scale
 
 
 @njit(cache=True, nogil=True)
@@ -281,9 +235,9 @@ def _rows4(R, dirs, offs, lo, hi, i, c0, c1, c2, c3):
     four independent min+add chains overlap instead of one waiting on its own latency; each row
     hands its two latest values to the row below in registers. Columns outside the common
     interior [t0, t1) (band edges) go through _row_span, in an order that respects dependencies."""
-    t0 = 0
-    t1 = 1 << 62
-    for r in range(4):
+    t0 = max(lo[i], lo[i - 1] + 1)  # (no literal start values: each would compile _row_span again)
+    t1 = min(hi[i], hi[i - 1])
+    for r in range(1, 4):
         t0 = max(t0, max(lo[i + r], lo[i + r - 1] + 1) + r)
         t1 = min(t1, min(hi[i + r], hi[i + r - 1]) + r)
     if t1 - t0 < 16:  # no room for a wavefront (a band with steep edges): row by row
@@ -338,6 +292,18 @@ def _rows4(R, dirs, offs, lo, hi, i, c0, c1, c2, c3):
 
 
 @njit(cache=True, nogil=True)
+def _row_minima(R, offs, i, g, rowmin):
+    """rowmin[i .. i+g-1] = minimum accumulated cost of those rows (a plain loop compiles in a
+    fraction of the time numpy's .min() takes)."""
+    for r in range(g):
+        row = R[(i + r) % _RING]
+        best = np.inf
+        for k in range(offs[i + r + 1] - offs[i + r]):
+            best = min(best, row[k])
+        rowmin[i + r] = best
+
+
+@njit(cache=True, nogil=True)
 def _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin):
     """DP of rows i .. i+g-1 (g = 1 or 4) from their local costs buf[0 .. g-1]. rowmin (length n,
     or empty to skip) receives each row's minimum, for error messages only."""
@@ -348,8 +314,7 @@ def _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin):
     else:
         _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
     if rowmin.shape[0] == lo.shape[0]:
-        for r in range(g):
-            rowmin[i + r] = R[(i + r) % _RING][:offs[i + r + 1] - offs[i + r]].min()
+        _row_minima(R, offs, i, g, rowmin)
 
 
 @njit(cache=True, nogil=True)
@@ -363,11 +328,12 @@ def _wide4(lo, hi, i):
 def _narrow_features(x, yt, lo, hi, offs, metric, buf, open_begin, dirs, R):
     """Row by row with nothing else in the loop (bands too narrow for the wavefront, or the
     row-major reference): a third less per-row overhead than going through the general loop."""
-    _row_cost(x, yt, 0, lo[0], hi[0], metric, buf[0])
-    _first_row(R, dirs, offs, lo, buf[0], open_begin)
-    for i in range(1, lo.shape[0]):
+    for i in range(lo.shape[0]):
         _row_cost(x, yt, i, lo[i], hi[i], metric, buf[0])
-        _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
+        if i == 0:
+            _first_row(R, dirs, offs, lo, buf[0], open_begin)
+        else:
+            _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
 
 
 @njit(cache=True, nogil=True)
@@ -377,40 +343,12 @@ def _forward_features(x, yt, lo, hi, offs, metric, buf, open_begin, dirs, R, row
     if rowmin.shape[0] == 0 and (rows == 1 or buf.shape[1] < _WAVEFRONT_MIN_WIDTH):
         _narrow_features(x, yt, lo, hi, offs, metric, buf, open_begin, dirs, R)
         return
-    i = 0
+    i = np.int64(0)  # not a literal 0, which would compile every kernel it reaches a second time
     while i < n:
         g = 4 if rows == 4 and i > 0 and i + 4 <= n and _wide4(lo, hi, i) else 1  # row 0 alone
         for r in range(g):
             _row_cost(x, yt, i + r, lo[i + r], hi[i + r], metric, buf[r])
         if g == 1 and i > 0 and rowmin.shape[0] == 0:  # narrow bands: one call deep (calls cost ~100 ns)
-            _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
-        else:
-            _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin)
-        i += g
-
-
-@njit(cache=True, nogil=True)
-def _narrow_bits(xb, ybt, scale, lo, hi, offs, buf, open_begin, dirs, R):
-    _row_cost_bits(xb, ybt, 0, lo[0], hi[0], scale, buf[0])
-    _first_row(R, dirs, offs, lo, buf[0], open_begin)
-    for i in range(1, lo.shape[0]):
-        _row_cost_bits(xb, ybt, i, lo[i], hi[i], scale, buf[0])
-        _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
-
-
-@njit(cache=True, nogil=True)
-def _forward_bits(xb, ybt, scale, lo, hi, offs, buf, open_begin, dirs, R, rows, rowmin):
-    """Forward pass from bit-packed values (l1, see _row_cost_bits)."""
-    n = lo.shape[0]
-    if rowmin.shape[0] == 0 and (rows == 1 or buf.shape[1] < _WAVEFRONT_MIN_WIDTH):
-        _narrow_bits(xb, ybt, scale, lo, hi, offs, buf, open_begin, dirs, R)
-        return
-    i = 0
-    while i < n:
-        g = 4 if rows == 4 and i > 0 and i + 4 <= n and _wide4(lo, hi, i) else 1  # row 0 alone
-        for r in range(g):
-            _row_cost_bits(xb, ybt, i + r, lo[i + r], hi[i + r], scale, buf[r])
-        if g == 1 and i > 0 and rowmin.shape[0] == 0:
             _row_span(R, dirs, offs, lo, hi, i, buf[0], lo[i], hi[i], np.inf)
         else:
             _dp_rows(R, dirs, offs, lo, hi, i, g, buf, open_begin, rowmin)
@@ -431,7 +369,7 @@ def _forward_packed(cost, lo, hi, offs, open_begin, dirs, R, rows, rowmin):
     if rowmin.shape[0] == 0 and (rows == 1 or R.shape[1] < _WAVEFRONT_MIN_WIDTH):
         _narrow_packed(cost, lo, hi, offs, open_begin, dirs, R)
         return
-    i = 0
+    i = np.int64(0)  # not a literal 0, which would compile every kernel it reaches a second time
     while i < n:
         g = 4 if rows == 4 and i > 0 and i + 4 <= n and _wide4(lo, hi, i) else 1  # row 0 alone
         if g == 4:
@@ -442,8 +380,7 @@ def _forward_packed(cost, lo, hi, offs, open_begin, dirs, R, rows, rowmin):
         else:
             _row_span(R, dirs, offs, lo, hi, i, cost[offs[i]:offs[i + 1]], lo[i], hi[i], np.inf)
         if rowmin.shape[0] == n:
-            for r in range(g):
-                rowmin[i + r] = R[(i + r) % _RING][:offs[i + r + 1] - offs[i + r]].min()
+            _row_minima(R, offs, i, g, rowmin)
         i += g
 
 
@@ -522,17 +459,16 @@ def _diagonals(lo, hi):
 
 
 @njit(cache=True, nogil=True)
-def _forward_diag(xt, yrt, xbt, ybrt, scale, lo, s, e, doffs, metric, open_begin, dirs, last, cbuf, B, chunk):
-    """Forward pass diagonal by diagonal. xt (d, n) and yrt (d, m) (y reversed) hold float
-    features; for metric 4 (bit-packed signs) xbt, ybrt hold the words instead. Fills dirs and
-    `last` (D of row n-1, from column lo[n-1]).
+def _forward_diag(xt, yrt, lo, s, e, doffs, metric, open_begin, dirs, last, cbuf, B, chunk):
+    """Forward pass diagonal by diagonal (sqeuclidean or l1). xt (d, n) and yrt (d, m) (y
+    reversed) hold the features. Fills dirs and `last` (D of row n-1, from column lo[n-1]).
 
     Local costs are computed for as many diagonals at a time as cbuf has rows, in chunks of
     `chunk` rows:
     the x and y features a chunk reads stay in L1 across the group's diagonals (each diagonal
     shifts them by one), where one diagonal after the other would stream them from L2."""
     n = lo.shape[0]
-    m = yrt.shape[1] if metric != 4 else ybrt.shape[1]
+    m = yrt.shape[1]
     B[:, :] = np.inf
     count = s.shape[0]
     a0 = 0
@@ -549,42 +485,16 @@ def _forward_diag(xt, yrt, xbt, ybrt, scale, lo, s, e, doffs, metric, open_begin
                 q = m - 1 - a + sa  # reversed column of cell (sa, a - sa)
                 c = cbuf[a - a0, sa - s[a]:ea - s[a]]
                 # local costs of the diagonal's cells, summed in the same order as _row_cost
-                if metric == 4:
-                    xr = xbt[0, sa:ea]
-                    yr = ybrt[0, q:q + w]
-                    for k in range(w):
-                        c[k] = np.float64(_popcount(xr[k] ^ yr[k]))
-                    for t in range(1, xbt.shape[0]):
-                        xr = xbt[t, sa:ea]
-                        yr = ybrt[t, q:q + w]
-                        for k in range(w):
-                            c[k] += np.float64(_popcount(xr[k] ^ yr[k]))
-                    if scale != 1.0:
-                        for k in range(w):
-                            c[k] *= scale
-                elif metric == 3 or metric == 2:
-                    d = xt.shape[0]
+                if metric == 1:  # l1
                     xr = xt[0, sa:ea]
                     yr = yrt[0, q:q + w]
-                    if metric == 3:
-                        for k in range(w):
-                            c[k] = xr[k] * yr[k]
-                    else:
-                        for k in range(w):
-                            c[k] = abs(xr[k] - yr[k])
-                    for t in range(1, d):
+                    for k in range(w):
+                        c[k] = abs(xr[k] - yr[k])
+                    for t in range(1, xt.shape[0]):
                         xr = xt[t, sa:ea]
                         yr = yrt[t, q:q + w]
-                        if metric == 3:
-                            for k in range(w):
-                                c[k] += xr[k] * yr[k]
-                        else:
-                            for k in range(w):
-                                c[k] += abs(xr[k] - yr[k])
-                    if metric == 3:
                         for k in range(w):
-                            v = abs(c[k])
-                            c[k] = 2.0 * np.arccos(v if v < 1.0 else 1.0)
+                            c[k] += abs(xr[k] - yr[k])
                 else:
                     d = xt.shape[0]
                     t = 0
@@ -626,9 +536,6 @@ def _forward_diag(xt, yrt, xbt, ybrt, scale, lo, s, e, doffs, metric, open_begin
                             g = xa[k] - ya[k]
                             c[k] += g * g
                         t += 1
-                    if metric == 1:
-                        for k in range(w):
-                            c[k] = np.sqrt(c[k])
         for a in range(a0, a1):
             sa = s[a]
             ea = e[a]
@@ -714,34 +621,30 @@ def _features(a, name: str) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
-def _metric_code(metric: str, d: int) -> int:
-    try:
-        code = METRICS[metric]
-    except KeyError:
-        raise ValueError(f"unknown metric {metric!r}; expected one of {sorted(METRICS)}") from None
-    if code == 3 and d != 4:
+def _metric_code(metric: str, d: int, allowed=tuple(METRICS)) -> int:
+    if metric not in allowed:
+        raise ValueError(f"unknown metric {metric!r}; expected one of {sorted(allowed)}")
+    code = METRICS[metric]
+    if metric == "quat_angle" and d != 4:
         raise ValueError(f"quat_angle needs (frames, 4) quaternions, got d={d}")
     return code
 
 
-def _prepare(x, y, lo, hi, metric):
+def _prepare(x, y, lo, hi, metric, allowed=tuple(METRICS)):
     x = _features(x, "x")
     y = _features(y, "y")
     if x.shape[1] != y.shape[1]:
         raise ValueError(f"x and y must have the same feature dimension, got {x.shape[1]} and {y.shape[1]}")
-    code = _metric_code(metric, x.shape[1])
+    code = _metric_code(metric, x.shape[1], allowed)
     lo, hi = check_band(lo, hi, len(x), len(y))
-    return x, np.ascontiguousarray(y.T), lo, hi, code
+    return x, y, lo, hi, code
 
 
 def band_cost(x, y, lo, hi, metric: str = "sqeuclidean") -> np.ndarray:
-    """Local costs of every band cell, packed (length = cells in band)."""
-    x = _features(x, "x")
-    y = _features(y, "y")
-    if x.shape[1] != y.shape[1]:
-        raise ValueError(f"x and y must have the same feature dimension, got {x.shape[1]} and {y.shape[1]}")
-    code = _metric_code(metric, x.shape[1])
-    lo, hi = check_band(lo, hi, len(x), len(y))
+    """Local costs of every band cell, packed (length = cells in band). metric: "sqeuclidean",
+    "l1", or "quat_angle" (x, y unit quaternions (., 4); cost = rotation angle between them in
+    radians, 2 arccos(min(1, |<x, y>|)), sign-blind)."""
+    x, y, lo, hi, code = _prepare(x, y, lo, hi, metric)
     offs = band_offsets(lo, hi)
     out = np.empty(offs[-1], np.float64)
     width = int((hi - lo).max())
@@ -750,66 +653,6 @@ def band_cost(x, y, lo, hi, metric: str = "sqeuclidean") -> np.ndarray:
     return out
 
 
-
-
-@njit(cache=True, nogil=True)
-def _grid_of(a):
-    """Smallest k in 1, 2, 4 with every value of a on the grid of 1/k within [-1, 1], else 0.
-    (One branch-free pass: these arrays are whole takes.)"""
-    outside = 0
-    off1 = 0
-    off2 = 0
-    off4 = 0
-    for v in a.ravel():
-        outside += (v < -1.0) | (v > 1.0)
-        off1 += v != np.floor(v)
-        off2 += 2.0 * v != np.floor(2.0 * v)
-        off4 += 4.0 * v != np.floor(4.0 * v)
-    if outside:
-        return 0
-    return 1 if off1 == 0 else 2 if off2 == 0 else 4 if off4 == 0 else 0
-
-
-@njit(cache=True, nogil=True)
-def _level_bits(a, k, out):
-    """Thermometer codes: for each value v = a * k in [-k, k], bit [v >= t] for t = -k+1 .. k
-    (plane p = t + k - 1 of dimension j is bit p * d + j of the row), so the Hamming distance
-    of two codes is |v_a - v_b|. out: (n, words) uint64."""
-    n, d = a.shape
-    v = np.empty(d, np.int64)
-    for i in range(n):
-        for j in range(d):
-            v[j] = np.int64(np.rint(a[i, j] * k))
-        row = out[i]
-        row[:] = 0
-        word = np.uint64(0)
-        bit = 0
-        for p in range(2 * k):
-            threshold = p - k + 1
-            for j in range(d):
-                word |= np.uint64(v[j] >= threshold) << np.uint64(bit & 63)
-                bit += 1
-                if bit & 63 == 0:
-                    row[(bit >> 6) - 1] = word
-                    word = np.uint64(0)
-        if bit & 63:
-            row[bit >> 6] = word
-
-
-def _bits_for_l1(x: np.ndarray, y: np.ndarray):
-    """(xb, yb, 1/k) when x and y both lie on a grid of 1/k (ternary signs, or their averages
-    over 2 or 4 frames), else None (then l1 runs on floats)."""
-    kx = _grid_of(x)
-    ky = _grid_of(y) if kx else 0
-    if not ky:
-        return None
-    k = max(kx, ky)
-    words = -(-2 * k * x.shape[1] // 64)
-    xb = np.empty((len(x), words), np.uint64)
-    yb = np.empty((len(y), words), np.uint64)
-    _level_bits(x, k, xb)
-    _level_bits(np.ascontiguousarray(y), k, yb)
-    return xb, yb, 1.0 / k
 
 
 def _run(forward, args: tuple, lo, hi, offs, open_begin, open_end, m: int) -> DTWResult:
@@ -842,7 +685,7 @@ def _diagonal_pays(lo, hi) -> bool:
     return int((hi - lo).sum()) >= _DIAGONAL_MIN_LENGTH * (len(lo) - 1 + int(hi[-1]))
 
 
-def _run_diag(x, yt, xb, yb, scale, lo, hi, code, open_begin, open_end) -> DTWResult | None:
+def _run_diag(x, yt, lo, hi, code, open_begin, open_end) -> DTWResult | None:
     n, m = len(lo), yt.shape[1]
     s, e = _diagonals(lo, hi)
     doffs = band_offsets(s, e)
@@ -850,15 +693,8 @@ def _run_diag(x, yt, xb, yb, scale, lo, hi, code, open_begin, open_end) -> DTWRe
     last = np.full(int(hi[-1] - lo[-1]), np.inf)
     cbuf = np.empty((_DIAG_GROUP, int((e - s).max())), np.float64)
     B = np.empty((3, n + 2), np.float64)
-    none_f, none_b = np.zeros((1, 1)), np.zeros((1, 1), np.uint64)
-    if yb is not None:
-        xbt, ybrt = np.ascontiguousarray(xb.T), np.ascontiguousarray(yb[::-1].T)
-        _forward_diag(none_f, none_f, xbt, ybrt, scale, lo, s, e, doffs, 4, bool(open_begin), dirs, last, cbuf, B,
-                      _DIAG_CHUNK)
-    else:
-        xt, yrt = np.ascontiguousarray(x.T), np.ascontiguousarray(yt[:, ::-1])
-        _forward_diag(xt, yrt, none_b, none_b, 1.0, lo, s, e, doffs, code, bool(open_begin), dirs, last, cbuf, B,
-                      _DIAG_CHUNK)
+    xt, yrt = np.ascontiguousarray(x.T), np.ascontiguousarray(yt[:, ::-1])
+    _forward_diag(xt, yrt, lo, s, e, doffs, code, bool(open_begin), dirs, last, cbuf, B, _DIAG_CHUNK)
     if open_end:
         jend = int(lo[n - 1] + np.argmin(last))
     else:
@@ -885,25 +721,16 @@ def _unreachable_message(row_min, lo, hi, open_begin) -> str:
 
 
 def dtw(x, y, lo, hi, metric: str = "sqeuclidean", open_begin: bool = False, open_end: bool = False) -> DTWResult:
-    """Banded DTW of x (n, d) against y (m, d) (1-D arrays mean d = 1).
-
-    metric: "sqeuclidean", "euclidean", "l1", or "quat_angle" (x, y unit quaternions (., 4);
-    cost = rotation angle between them in radians, 2 arccos(min(1, |<x, y>|)), sign-blind).
-    l1 over ternary signs (every value -1, 0 or 1, as pass 1 compares), or over their averages
-    on a grid of 1/2, 1/4, 1/8 (multires' coarse levels), runs on bit-packed values, with the
-    identical result. Memory: one byte per band cell plus five rows."""
-    x, yt, lo, hi, code = _prepare(x, y, lo, hi, metric)
-    offs = band_offsets(lo, hi)
-    bits = _bits_for_l1(x, yt.T) if code == 2 else None
-    xb, yb, scale = bits if bits is not None else (None, None, 1.0)
+    """Banded DTW of x (n, d) against y (m, d) (1-D arrays mean d = 1), metric "sqeuclidean" or
+    "l1" (other costs: band_cost, then dtw_cost). Memory: one byte per band cell plus five rows."""
+    x, y, lo, hi, code = _prepare(x, y, lo, hi, metric, allowed=("sqeuclidean", "l1"))
+    yt = np.ascontiguousarray(y.T)
     if _DIAGONAL and _diagonal_pays(lo, hi):
-        result = _run_diag(x, yt, xb, yb, scale, lo, hi, code, open_begin, open_end)
+        result = _run_diag(x, yt, lo, hi, code, open_begin, open_end)
         if result is not None:
             return result  # None: no finite path; the row kernel below says why
+    offs = band_offsets(lo, hi)
     buf = np.empty((4, int((hi - lo).max())), np.float64)
-    if yb is not None:
-        return _run(_forward_bits, (xb, np.ascontiguousarray(yb.T), scale, lo, hi, offs, buf), lo, hi, offs,
-                    open_begin, open_end, yt.shape[1])
     return _run(_forward_features, (x, yt, lo, hi, offs, code, buf), lo, hi, offs, open_begin, open_end, yt.shape[1])
 
 
@@ -922,16 +749,12 @@ def dtw_cost(cost, lo, hi, m: int, open_begin: bool = False, open_end: bool = Fa
 
 
 def warm_up() -> None:
-    """Compile (or load from the numba cache) every kernel, so a worker's first job is not slow."""
+    """Compile (or load from the numba cache) the kernels the pipeline runs, so a worker's first
+    job is not slow: each has one signature, and one call here compiles it with all it calls."""
     rng = np.random.default_rng(0)
     x, y = rng.normal(size=(4, 2)), rng.normal(size=(5, 2))
     lo, hi = full_band(4, 5)
-    for metric in ("sqeuclidean", "l1"):
-        dtw(x, y, lo, hi, metric=metric)
-    dtw(np.sign(x), np.sign(y), lo, hi, metric="l1")  # the bit-packed signs kernel
+    dtw(x, y, lo, hi, metric="l1")  # the row kernels (metric is a run-time argument)
     z = rng.normal(size=(2 * _DIAGONAL_MIN_LENGTH + 8, 1))
     dtw(z, z, *full_band(len(z), len(z)))  # the anti-diagonal kernel (diagonals long enough)
-    q = rng.normal(size=(5, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    dtw(q[:4], q, lo, hi, metric="quat_angle", open_begin=True, open_end=True)
     dtw_cost(band_cost(x, y, lo, hi), lo, hi, 5, open_begin=True)

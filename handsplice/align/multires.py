@@ -28,25 +28,11 @@ RADIUS = 16  # fine cells each side of the projected coarse path
 MAX_WIDENINGS = 3
 
 
-def coarsen(a: np.ndarray, metric: str) -> np.ndarray:
-    """Means of consecutive pairs of frames (the last one alone when the count is odd).
-    Quaternions are put in one hemisphere before averaging and renormalised after."""
-    a = np.asarray(a, np.float64)
-    if a.ndim == 1:
-        a = a[:, None]
+def coarsen(a: np.ndarray) -> np.ndarray:
+    """Means of consecutive pairs of frames (the last one alone when the count is odd)."""
     n = len(a)
-    pairs = a[: n - n % 2].reshape(-1, 2, a.shape[1])
-    if metric == "quat_angle":
-        flip = np.sign(np.sum(pairs[:, 0] * pairs[:, 1], axis=1))
-        flip[flip == 0] = 1.0
-        pairs = pairs.copy()
-        pairs[:, 1] *= flip[:, None]
-    out = pairs.mean(axis=1)
-    if n % 2:
-        out = np.vstack([out, a[-1:]])
-    if metric == "quat_angle":
-        out /= np.linalg.norm(out, axis=1, keepdims=True) + 1e-300
-    return out
+    out = a[: n - n % 2].reshape(-1, 2, a.shape[1]).mean(axis=1)
+    return np.vstack([out, a[-1:]]) if n % 2 else out
 
 
 def coarse_band(lo: np.ndarray, hi: np.ndarray, mc: int) -> tuple[np.ndarray, np.ndarray]:
@@ -112,7 +98,7 @@ def _multires(x, y, lo, hi, metric, open_begin, open_end, radius, exact_cells) -
     if int((hi - lo).sum()) <= exact_cells or min(n, m) < 4 * radius:
         result = dtw(x, y, lo, hi, metric, open_begin, open_end)
         return result, result.cells
-    xc, yc = coarsen(x, metric), coarsen(y, metric)
+    xc, yc = coarsen(x), coarsen(y)
     clo, chi = with_constraints(*coarse_band(lo, hi, len(yc)), m=len(yc), open_begin=open_begin, open_end=open_end)
     coarse, coarse_cells = _multires(xc, yc, clo, chi, metric, open_begin, open_end, radius, exact_cells)
     result, cells = _solve_in_window(x, y, lo, hi, metric, open_begin, open_end, coarse.path, 2, radius)
