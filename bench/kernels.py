@@ -1,76 +1,50 @@
-"""ns per DTW cell, path included: our banded kernel against dtaidistance, tslearn, dtw-python.
+"""ns per DTW cell, path included, on the inputs the pipeline gives its kernels; and against
+dtaidistance, tslearn, dtw-python side by side.
 
     python bench/kernels.py [--quick]
 
-Every library gets the same inputs, the same step pattern (symmetric1: D = c + min of the three
-neighbours, no diagonal weight) and the same band. Window definitions differ and are matched:
-ours is |i - j| <= r (lo = i - r, hi = i + r + 1), tslearn's sakoe_chiba_radius=r and
-dtw-python's sakoechiba window_size=r mean the same on equal lengths, dtaidistance's window=w
-means |i - j| < w, so it gets w = r + 1. Local cost: squared Euclidean for all (dtaidistance and
-tslearn return the square root of the path sum; we square it back; dtw-python runs with
-dist_method="sqeuclidean" and returns the sum). Distances must agree to 1e-9 relative and paths
-exactly (random real inputs have no ties). tslearn and dtw-python build the full n x m matrix
-whatever the band, so they run at n = 4000 only; their ns/cell counts band cells, the work a
-banded kernel does. Times are the best of several interleaved runs (the machine is shared):
-ratios between columns measured side by side mean more than absolute figures.
+Pipeline: one splice_motions on each of two real pairs (bench/pairs.py: CMU 13_26, 24 s; CMU
+01_03, 38 s; open ends) records every call the aligner makes to the DTW module (a wrapper around
+multires.dtw, two_pass.band_cost and two_pass.dtw_cost), with its features and band; then each
+recorded call is timed again on its own: the capture-frame search (dtw, "sqeuclidean", on
+rotation-invariant features and then soft signs, 15 Hz), pass 1 (dtw, "l1", on signs beside
+float orientations, 30 Hz), pass 2 (band_cost "sqeuclidean" + one band_cost "quat_angle" per arm,
+then dtw_cost, 120 Hz, around the pass-1 path). "kernel" says which forward pass runs: the
+wavefront (4 rows at a time, rows of 48+ cells) or row by row. Pass 1 is also timed with each
+forced, for reference.
 
-"ours" is what dtw() runs: on these bands (monotone, long anti-diagonals) the anti-diagonal
-kernel. Reference rows: "wavefront" forces the 4-row wavefront (bands that are not monotone),
-"row-major" one row at a time (the wavefront's edge code); "chain floor" is a textbook two-row
-numba loop (cost inline, no path), i.e. the latency of one min+add chain per cell. "signs" is pass 1's cost, l1 over ternary signs,
-bit-packed (XOR + popcount) against the same values through the float kernel.
+Peers: pass 1's real features (the 01_03 pair), both clips cut to the same length n so every
+library gets the same band |i - j| <= r (r = 0.3 n, pass 1's radius): ours is lo = i - r,
+hi = i + r + 1, tslearn's sakoe_chiba_radius=r and dtw-python's sakoechiba window_size=r mean the
+same, dtaidistance's window=w means |i - j| < w, so it gets w = r + 1. Step pattern symmetric1
+for all (D = c + min of the three neighbours). Pass 1's own cost, l1, where the library has it
+(tslearn dtw_path_from_metric "cityblock", dtw-python dist_method "cityblock"; dtaidistance has
+none), and squared Euclidean on the same features for all four (dtaidistance and tslearn return
+the square root of the path sum; we square it back). Distances must agree to 1e-9 relative;
+paths are compared too. tslearn and dtw-python build the full n x m matrix whatever the band;
+their ns/cell counts band cells, the work a banded kernel does. Times are the best of several
+interleaved runs (the machine is shared): ratios between columns measured side by side mean more
+than absolute figures. A library that is not installed is skipped (pip install -e '.[bench]').
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from handsplice.align import dtw as kernel
+from handsplice.align import multires, two_pass
 
-PEER_N = 4000  # tslearn / dtw-python allocate n x m: 128 MB here, 3.2 GB at n = 20000
-
-
-@njit(cache=True)
-def chain_floor(x, y, r):
-    """Plain row-major banded DTW distance, |i - j| <= r, d = 1, two rows, no path."""
-    n = x.shape[0]
-    prev = np.full(n + 1, np.inf)
-    cur = np.full(n + 1, np.inf)
-    prev[0] = 0.0  # prev[j + 1] holds D[i - 1, j]; prev[0] is the virtual start
-    for i in range(n):
-        lo = max(i - r, 0)
-        hi = min(i + r + 1, n)
-        cur[lo] = np.inf
-        left = np.inf
-        for j in range(lo, hi):
-            e = x[i] - y[j]
-            u = prev[j + 1]
-            g = prev[j]
-            best = u if u < g else g
-            if left < best:
-                best = left
-            left = e * e + best
-            cur[j + 1] = left
-        if hi < n:
-            cur[hi + 1] = np.inf
-        prev, cur = cur, prev
-        prev[0] = np.inf
-    return prev[n]
-
-
-def band(n: int, r: int | None):
-    if r is None:
-        return kernel.full_band(n, n)
-    i = np.arange(n)
-    return np.maximum(i - r, 0), np.minimum(i + r + 1, n)
+KERNELS = {"wavefront": 4, "row by row": 1}  # kernel._ROWS; dtw() runs the wavefront on rows of 48+ cells
+PAIRS = ("cmu_13_26_wave", "cmu_01_03_climb")
 
 
 def timed(fn, reps: int) -> tuple[float, object]:
@@ -82,136 +56,176 @@ def timed(fn, reps: int) -> tuple[float, object]:
     return best, out
 
 
-KERNELS = {"default": (4, True), "wavefront": (4, False), "row-major": (1, False)}
-
-
-def ours(x, y, r, kind="default"):
-    lo, hi = band(len(x), r)
-    kernel._ROWS, kernel._DIAGONAL = KERNELS[kind]
+def forced(kind: str, fn):
+    saved, kernel._ROWS = kernel._ROWS, KERNELS[kind]
     try:
-        res = kernel.dtw(x, y, lo, hi)
+        return fn()
     finally:
-        kernel._ROWS, kernel._DIAGONAL = KERNELS["default"]
+        kernel._ROWS = saved
+
+
+def chosen_kernel(lo, hi) -> str:
+    return "wavefront" if int((hi - lo).max()) >= kernel._WAVEFRONT_MIN_WIDTH else "row by row"
+
+
+def record(pair_name: str) -> list[tuple[str, tuple]]:
+    """Every DTW-module call of one splice, in order: (what, arguments)."""
+    from pairs import make_pair
+
+    from handsplice.pipeline import splice_motions
+
+    calls = []
+    saved = multires.dtw, two_pass.band_cost, two_pass.dtw_cost
+
+    def dtw_(x, y, lo, hi, metric, open_begin, open_end):
+        calls.append(("capture search" if metric == "sqeuclidean" else "pass 1", (x, y, lo, hi, metric, open_begin,
+                                                                                  open_end)))
+        return saved[0](x, y, lo, hi, metric, open_begin, open_end)
+
+    def band_cost_(x, y, lo, hi, metric):
+        calls.append((f"pass 2 band_cost {metric}", (x, y, lo, hi, metric)))
+        return saved[1](x, y, lo, hi, metric)
+
+    def dtw_cost_(cost, lo, hi, m, open_begin, open_end):
+        calls.append(("pass 2 dtw_cost", (cost.copy(), lo, hi, m, open_begin, open_end)))
+        return saved[2](cost, lo, hi, m, open_begin, open_end)
+
+    pair = make_pair(pair_name, seed=1)
+    multires.dtw, two_pass.band_cost, two_pass.dtw_cost = dtw_, band_cost_, dtw_cost_
+    try:
+        splice_motions(pair.body, pair.hand, options={"endpoints": "open"})
+    finally:
+        multires.dtw, two_pass.band_cost, two_pass.dtw_cost = saved
+    return calls
+
+
+def pipeline_table(reps: int) -> dict:
+    """ns/cell of each recorded call (the last of each kind: the final capture round's)."""
+    print(f"{'pair':<16} {'stage':<28} {'n':>6} {'m':>6} {'d':>3} {'cells':>11} {'kernel':>18} {'ns/cell':>8}")
+    pass1 = {}
+    for name in PAIRS:
+        last = {what: args for what, args in record(name)}
+        for what, args in last.items():
+            if what.startswith("pass 2 band_cost"):
+                x, y, lo, hi, metric = args
+                fn, label = (lambda a=args: kernel.band_cost(*a)), "band_cost"
+                n, m, d = len(x), len(y), x.shape[1]
+            elif what == "pass 2 dtw_cost":
+                cost, lo, hi, m = args[:4]
+                fn, label = (lambda a=args: kernel.dtw_cost(*a)), "packed " + chosen_kernel(lo, hi)
+                n, d = len(lo), 0
+            else:
+                x, y, lo, hi = args[:4]
+                fn, label = (lambda a=args: kernel.dtw(*a)), chosen_kernel(lo, hi)
+                n, m, d = len(x), len(y), x.shape[1]
+                if what == "pass 1":
+                    pass1[name] = args
+            cells = int((hi - lo).sum())
+            t, _ = timed(fn, reps)
+            print(f"{name:<16} {what:<28} {n:>6} {m:>6} {d:>3} {cells:>11,} {label:>18} {t / cells * 1e9:8.2f}",
+                  flush=True)
+    print("\npass 1 with each kernel forced (same inputs):")
+    for name, args in pass1.items():
+        cells = int((args[3] - args[2]).sum())
+        ref = kernel.dtw(*args)
+        figures = []
+        for kind in KERNELS:
+            t, r = timed(lambda kind=kind: forced(kind, lambda: kernel.dtw(*args)), reps)
+            assert r.distance == ref.distance and np.array_equal(r.path, ref.path), kind
+            figures.append(f"{kind} {t / cells * 1e9:.2f}")
+        print(f"  {name:<16} ns/cell: " + ", ".join(figures))
+    return pass1
+
+
+# ---------------------------------------------------------------------------------------------
+# peers, on equal lengths and the band |i - j| <= r
+
+
+def ours(x, y, r, metric):
+    n = len(x)
+    i = np.arange(n)
+    res = kernel.dtw(x, y, np.maximum(i - r, 0), np.minimum(i + r + 1, n), metric)
     return res.distance, res.path
 
 
-def dtai(x, y, r):
+def dtai(x, y, r, metric):
     from dtaidistance import dtw as ddtw
-    w = 0 if r is None else r + 1  # window=w allows |i - j| < w; 0 means no window
-    path, dist = ddtw.warping_path_fast(x if x.shape[1] > 1 else x[:, 0].copy(),
-                                        y if y.shape[1] > 1 else y[:, 0].copy(),
-                                        include_distance=True, window=w or None)
+    path, dist = ddtw.warping_path(x, y, include_distance=True, use_ndim=True, use_c=True, window=r + 1)
     return dist ** 2, np.asarray(path, np.int64)
 
 
-def tslearn_(x, y, r):
-    from tslearn.metrics import dtw_path
-    if r is None:
-        path, dist = dtw_path(x, y)
-    else:
-        path, dist = dtw_path(x, y, global_constraint="sakoe_chiba", sakoe_chiba_radius=r)
+def tslearn_(x, y, r, metric):
+    from tslearn.metrics import dtw_path, dtw_path_from_metric
+    if metric == "l1":
+        path, dist = dtw_path_from_metric(x, y, metric="cityblock", global_constraint="sakoe_chiba",
+                                          sakoe_chiba_radius=r)
+        return dist, np.asarray(path, np.int64)
+    path, dist = dtw_path(x, y, global_constraint="sakoe_chiba", sakoe_chiba_radius=r)
     return dist ** 2, np.asarray(path, np.int64)
 
 
-def dtwpython(x, y, r):
+def dtwpython(x, y, r, metric):
     import dtw as dp
-    kw = {} if r is None else {"window_type": "sakoechiba", "window_args": {"window_size": r}}
-    a = dp.dtw(x, y, dist_method="sqeuclidean", step_pattern=dp.symmetric1, **kw)
+    a = dp.dtw(x, y, dist_method="cityblock" if metric == "l1" else "sqeuclidean", step_pattern=dp.symmetric1,
+               window_type="sakoechiba", window_args={"window_size": r})
     return a.distance, np.stack([a.index1, a.index2], 1).astype(np.int64)
 
 
-LIBS = {"ours": ours, "dtaidistance": dtai, "tslearn": tslearn_, "dtw-python": dtwpython}
+PEERS = {"dtaidistance": (dtai, "dtaidistance"), "tslearn": (tslearn_, "tslearn"), "dtw-python": (dtwpython, "dtw")}
 
 
-def run_case(label, d, n, r, libs, reps, rng, table):
-    x, y = rng.normal(size=(n, d)), rng.normal(size=(n, d))
-    lo, hi = band(n, r)
-    cells = int((hi - lo).sum())
-    results = {name: LIBS[name](x[:64], y[:64], None if r is None else min(r, 63)) for name in libs}  # warm
-    times = {name: np.inf for name in libs}
-    for _ in range(reps):  # interleaved, best of reps
-        for name in libs:
-            t, results[name] = timed(lambda name=name: LIBS[name](x, y, r), 1)
-            times[name] = min(times[name], t)
-    ref_dist, ref_path = results["ours"]
-    for name in libs:
-        dist, path = results[name]
-        dist_ok = abs(dist - ref_dist) <= 1e-9 * abs(ref_dist)
-        path_ok = path.shape == ref_path.shape and bool(np.array_equal(path, ref_path))
-        ns = times[name] / cells * 1e9
-        table.append((label, d, n, cells, name, ns, times["ours"] / cells * 1e9, dist_ok, path_ok))
-        print(f"{label:>14} d={d:<2} n={n:<6} cells={cells:>10,} {name:>12} {ns:7.2f} ns/cell "
-              f"x{ns / (times['ours'] / cells * 1e9):5.2f} of ours  distance {'ok' if dist_ok else 'DIFFERS'}"
-              f"  path {'ok' if path_ok else 'DIFFERS'}", flush=True)
-        if not (dist_ok and path_ok):
-            raise SystemExit(f"{name} disagrees with ours on {label} d={d}: {dist} vs {ref_dist}")
-    return times, cells
+def peer_table(x_all, y_all, sizes, reps: int) -> dict:
+    installed = {name: fn for name, (fn, module) in PEERS.items() if importlib.util.find_spec(module)}
+    missing = sorted(set(PEERS) - set(installed))
+    if missing:
+        print(f"  not installed, skipped: {', '.join(missing)} (pip install -e '.[bench]')")
+    headline = {}
+    for metric in ("l1", "sqeuclidean"):
+        libs = {"ours": ours} | {k: v for k, v in installed.items() if metric == "sqeuclidean" or k != "dtaidistance"}
+        for n in sizes:
+            x, y = np.ascontiguousarray(x_all[:n]), np.ascontiguousarray(y_all[:n])
+            r = int(np.ceil(0.3 * n))
+            cells = int((np.minimum(np.arange(n) + r + 1, n) - np.maximum(np.arange(n) - r, 0)).sum())
+            out = {name: fn(x[:64], y[:64], 20, metric) for name, fn in libs.items()}  # warm
+            times = dict.fromkeys(libs, np.inf)
+            for _ in range(reps):  # interleaved, best of reps
+                for name, fn in libs.items():
+                    t, out[name] = timed(lambda fn=fn: fn(x, y, r, metric), 1)
+                    times[name] = min(times[name], t)
+            ref_d, ref_p = out["ours"]
+            base = times["ours"] / cells * 1e9
+            for name in libs:
+                dist, path = out[name]
+                if abs(dist - ref_d) > 1e-9 * abs(ref_d):
+                    raise SystemExit(f"{name} disagrees with ours ({metric}, n={n}): {dist} vs {ref_d}")
+                same = path.shape == ref_p.shape and bool(np.array_equal(path, ref_p))
+                ns = times[name] / cells * 1e9
+                headline[(metric, n, name)] = ns
+                print(f"  {metric:<11} n={n:<5} d={x.shape[1]} cells={cells:>10,} {name:>12} {ns:8.2f} ns/cell "
+                      f"x{ns / base:6.2f} of ours  distance ok  path {'same' if same else 'DIFFERS (a tie)'}",
+                      flush=True)
+    return headline
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="smaller inputs, fewer repeats")
+    ap.add_argument("--quick", action="store_true", help="fewer repeats, smaller peer inputs")
     args = ap.parse_args()
     started = time.perf_counter()
-    rng = np.random.default_rng(0)
-    reps = 2 if args.quick else 3
-    big = 8000 if args.quick else 20000
-    table = []
-    headline = {}
-    everyone = list(LIBS)
-    for d in (12, 1):
-        run_case("full", d, 2000, None, everyone, reps, rng, table)
-        run_case("band 5%", d, PEER_N, PEER_N // 20, everyone, reps, rng, table)
-        run_case("band 10 fr", d, PEER_N, 10, everyone, reps, rng, table)
-        times, cells = run_case("band 5%", d, big, big // 20, ["ours", "dtaidistance"], reps, rng, table)
-        headline[d] = (times["ours"] / cells * 1e9, times["dtaidistance"] / cells * 1e9)
-        run_case("band 10 fr", d, 10 * big, 10, ["ours", "dtaidistance"], reps, rng, table)
-
-    print(f"\nreferences (n = {big}, band 5%, interleaved, best of {reps + 2}):")
-    r = big // 20
-    lo, hi = band(big, r)
-    cells = int((hi - lo).sum())
-    floors = {}
-    for d in (12, 1):
-        x, y = rng.normal(size=(big, d)), rng.normal(size=(big, d))
-        x1, y1 = x[:, 0].copy(), y[:, 0].copy()
-        chain_floor(x1[:50], y1[:50], 5)
-        best = {"default": np.inf, "wavefront": np.inf, "row-major": np.inf, "chain floor": np.inf}
-        for _ in range(reps + 2):
-            for kind in KERNELS:
-                best[kind] = min(best[kind], timed(lambda kind=kind, x=x, y=y: ours(x, y, r, kind), 1)[0])
-            if d == 1:
-                best["chain floor"] = min(best["chain floor"], timed(lambda x1=x1, y1=y1: chain_floor(x1, y1, r), 1)[0])
-        if d == 1:
-            assert abs(chain_floor(x1, y1, r) - ours(x, y, r)[0]) <= 1e-9 * ours(x, y, r)[0]
-            floors["chain"] = best["chain floor"] / cells * 1e9
-        for name, t in best.items():
-            if np.isfinite(t):
-                print(f"  d={d:<2} {name:>12} {t / cells * 1e9:6.2f} ns/cell")
-        floors[d] = {k: v / cells * 1e9 for k, v in best.items()}
-    chain = floors["chain"]
-    for d in (12, 1):
-        print(f"  d={d:<2} / chain floor: default {floors[d]['default'] / chain:.2f}, wavefront "
-              f"{floors[d]['wavefront'] / chain:.2f}, row-major {floors[d]['row-major'] / chain:.2f}")
-
-    print("\nsigns (pass 1: l1 over ternary signs, d = 48, band 5%):")
-    x = np.sign(np.round(rng.normal(size=(big, 48))))
-    y = np.sign(np.round(rng.normal(size=(big, 48))))
-    bits = float_ = np.inf
-    for _ in range(reps):
-        t, rb = timed(lambda: kernel.dtw(x, y, lo, hi, "l1"), 1)
-        bits = min(bits, t)
-        t, rf = timed(lambda: kernel.dtw(2.0 * x, 2.0 * y, lo, hi, "l1"), 1)  # not ternary: float path
-        float_ = min(float_, t)
-    same = rf.distance == 2.0 * rb.distance and np.array_equal(rf.path, rb.path)
-    print(f"  bit-packed {bits / cells * 1e9:.2f} ns/cell, float l1 {float_ / cells * 1e9:.2f} ns/cell, "
-          f"ratio {float_ / bits:.2f}; identical distance and path: {same}")
-    if not same:
-        raise SystemExit("bit-packed signs disagree with the float kernel")
-
+    reps = 2 if args.quick else 4
+    kernel.warm_up()
+    pass1 = pipeline_table(reps)
+    x, y = pass1[PAIRS[-1]][:2]
+    n = min(len(x), len(y))
+    sizes = [min(n, 600)] if args.quick else [min(n, 600), n]
+    print(f"\npeers on pass 1's features ({PAIRS[-1]}, d = {x.shape[1]}), band |i - j| <= 0.3 n, best of {reps}:")
+    headline = peer_table(x, y, sizes, reps)
     print(f"\nwall {time.perf_counter() - started:.1f} s")
-    x_ns, y_ns = headline[12]
-    print(f"kernel: banded d=12 ns/cell ours {x_ns:.2f}, dtaidistance {y_ns:.2f}, ratio {y_ns / x_ns:.2f}")
+    big = sizes[-1]
+    for metric, peer in (("l1", "tslearn"), ("sqeuclidean", "dtaidistance")):
+        if (metric, big, peer) in headline:
+            o, p = headline[(metric, big, "ours")], headline[(metric, big, peer)]
+            print(f"kernel: pass-1 features {metric} n={big} ns/cell ours {o:.2f}, {peer} {p:.2f}, ratio {p / o:.2f}")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
 """Multi-resolution DTW against exact banded DTW, and the fast kernel paths it runs on (the
-wavefront and the anti-diagonal kernel must give exactly what the plain row-major kernel gives)."""
+wavefront must give exactly what the plain row-major kernel gives)."""
 
 import numpy as np
 import pytest
@@ -28,15 +28,13 @@ def brute_distance(c, lo, hi, open_begin, open_end):
     return D[n, 1:].min() if open_end else D[n, m]
 
 
-def with_kernel(kind, fn, *args):
-    """Run fn with one DTW kernel forced: "rows" (row-major), "wavefront" or "diagonal"."""
-    saved = kernel._ROWS, kernel._DIAGONAL, kernel._DIAGONAL_MIN_LENGTH
-    kernel._ROWS, kernel._DIAGONAL = {"rows": (1, False), "wavefront": (4, False), "diagonal": (4, True)}[kind]
-    kernel._DIAGONAL_MIN_LENGTH = 0  # any monotone band, however short its diagonals
+def row_major(fn, *args):
+    """Run fn with the plain row-major kernel forced (the wavefront's reference)."""
+    saved, kernel._ROWS = kernel._ROWS, 1
     try:
         return fn(*args)
     finally:
-        kernel._ROWS, kernel._DIAGONAL, kernel._DIAGONAL_MIN_LENGTH = saved
+        kernel._ROWS = saved
 
 
 def assert_valid_path(path, lo, hi, n, m, open_begin=False, open_end=False):
@@ -68,26 +66,24 @@ def wide_problem(draw):
         lo, hi = sakoe_chiba(n, m, draw(st.integers(25, 140)))
         lo = np.maximum(lo - rng.integers(0, 3, n), 0)
         hi = np.minimum(hi + rng.integers(0, 3, n), m)
-        if band == "monotone":  # what the anti-diagonal kernel takes
+        if band == "monotone":  # what with_constraints gives the pipeline
             lo, hi = np.maximum.accumulate(lo), np.maximum.accumulate(hi)
     return x, y, lo, hi, metric, draw(st.booleans()), draw(st.booleans())
 
 
 @settings(max_examples=60, deadline=None)
 @given(wide_problem())
-def test_fast_kernels_equal_the_row_major_kernel(problem):
+def test_wavefront_equals_the_row_major_kernel(problem):
     x, y, lo, hi, metric, open_begin, open_end = problem
     try:
-        ref = with_kernel("rows", dtw, x, y, lo, hi, metric, open_begin, open_end)
+        ref = row_major(dtw, x, y, lo, hi, metric, open_begin, open_end)
     except ConstraintError as e:
-        for kind in ("wavefront", "diagonal"):
-            with pytest.raises(ConstraintError, match=str(e)[:30]):
-                with_kernel(kind, dtw, x, y, lo, hi, metric, open_begin, open_end)
+        with pytest.raises(ConstraintError, match=str(e)[:30]):
+            dtw(x, y, lo, hi, metric, open_begin, open_end)
         return
-    for kind in ("wavefront", "diagonal"):
-        fast = with_kernel(kind, dtw, x, y, lo, hi, metric, open_begin, open_end)
-        assert fast.distance == ref.distance, kind
-        np.testing.assert_array_equal(fast.path, ref.path, err_msg=kind)
+    fast = dtw(x, y, lo, hi, metric, open_begin, open_end)
+    assert fast.distance == ref.distance
+    np.testing.assert_array_equal(fast.path, ref.path)
     cost = band_cost(x, y, lo, hi, metric)
     packed = dtw_cost(cost, lo, hi, len(y), open_begin, open_end)
     assert packed.distance == ref.distance

@@ -7,10 +7,10 @@ cell: the step each cell took. Accumulated costs live in a ring of five rows, lo
 computed a few rows at a time from the feature arrays, so no cost matrix exists unless a caller
 asks for one. Long takes under a narrow band cost megabytes, not gigabytes.
 
-Speed (bench/kernels.py): on monotone bands with long anti-diagonals (Sakoe-Chiba, windows around
-a path) the DP runs diagonal by diagonal, each one a vector loop with no dependency chain; other
-bands advance four rows together as a wavefront, so four independent min+add chains overlap. All
-kernels give the same distance and path, bit for bit, as the plain row-major loop.
+Speed (bench/kernels.py): bands with rows of 48+ cells advance four rows together as a wavefront,
+so four independent min+add chains overlap; it gives the same distance and path, bit for bit, as
+the plain row-major loop. (An anti-diagonal kernel that beat both on d = 1-12 was slower than them
+on the pipeline's own features, d = 4-78, and is gone.)
 
 What the pipeline runs, and so all there is: dtw() with "sqeuclidean" (the capture-frame search)
 and "l1" (pass 1, signs beside float orientations), and band_cost() with "sqeuclidean" and
@@ -33,7 +33,6 @@ from handsplice.errors import ConstraintError
 
 METRICS = {"sqeuclidean": 0, "l1": 1, "quat_angle": 2}  # band_cost's; dtw() takes the first two
 _ROWS = 4  # rows per wavefront step (1: plain row-major, the benchmarks' reference)
-_DIAGONAL = True  # anti-diagonal kernel where it pays (False: benchmarks and tests of the others)
 
 
 @dataclass(frozen=True)
@@ -82,9 +81,6 @@ def check_band(lo, hi, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
 
 _RING = 5  # rows i-1 .. i+3 of a wavefront step
 _WAVEFRONT_MIN_WIDTH = 48  # narrower rows go one at a time (bench/kernels.py)
-_DIAGONAL_MIN_LENGTH = 256  # mean anti-diagonal length from which the diagonal kernel pays (measured)
-_DIAG_GROUP = 16  # diagonals whose local costs are computed together (cache blocking)
-_DIAG_CHUNK = 128  # rows per cost chunk
 _DIAG, _UP, _LEFT, _START = 0, 1, 2, 3
 
 
@@ -428,185 +424,6 @@ def _backtrack(dirs, offs, lo, jend):
 
 
 # ---------------------------------------------------------------------------------------------
-# anti-diagonal kernel, for monotone bands
-#
-# The cells of anti-diagonal a = i + j depend only on diagonals a-1 and a-2, so a whole diagonal
-# is one vectorised loop with no min+add chain at all. On a monotone band (lo and hi
-# nondecreasing: Sakoe-Chiba, around a path, whatever with_constraints returns) the rows of a
-# diagonal are one run [s[a], e[a]). Local costs along a diagonal pair x[i] with y[a - i]; y is
-# stored reversed so both run forward. Directions are stored diagonal by diagonal (cell (i, a - i)
-# at doffs[a] + i - s[a]); the three live diagonals sit in B, row i at index i + 1, with inf
-# written just outside each diagonal's run so the next two read inf there.
-
-
-@njit(cache=True, nogil=True)
-def _diagonals(lo, hi):
-    """First row s[a] and one-past-last row e[a] of each anti-diagonal of a monotone band."""
-    n = lo.shape[0]
-    count = n - 1 + hi[n - 1]
-    s = np.empty(count, np.int64)
-    e = np.empty(count, np.int64)
-    first = 0
-    end = 0
-    for a in range(count):
-        while end < n and lo[end] + end <= a:
-            end += 1
-        while first < end and hi[first] + first <= a:
-            first += 1
-        s[a] = first
-        e[a] = end
-    return s, e
-
-
-@njit(cache=True, nogil=True)
-def _forward_diag(xt, yrt, lo, s, e, doffs, metric, open_begin, dirs, last, cbuf, B, chunk):
-    """Forward pass diagonal by diagonal (sqeuclidean or l1). xt (d, n) and yrt (d, m) (y
-    reversed) hold the features. Fills dirs and `last` (D of row n-1, from column lo[n-1]).
-
-    Local costs are computed for as many diagonals at a time as cbuf has rows, in chunks of
-    `chunk` rows:
-    the x and y features a chunk reads stay in L1 across the group's diagonals (each diagonal
-    shifts them by one), where one diagonal after the other would stream them from L2."""
-    n = lo.shape[0]
-    m = yrt.shape[1]
-    B[:, :] = np.inf
-    count = s.shape[0]
-    a0 = 0
-    while a0 < count:
-        a1 = min(a0 + cbuf.shape[0], count)
-        for r0 in range(s[a0], e[a1 - 1], chunk):
-            r1 = r0 + chunk
-            for a in range(a0, a1):
-                sa = max(s[a], r0)
-                ea = min(e[a], r1)
-                if ea <= sa:
-                    continue
-                w = ea - sa
-                q = m - 1 - a + sa  # reversed column of cell (sa, a - sa)
-                c = cbuf[a - a0, sa - s[a]:ea - s[a]]
-                # local costs of the diagonal's cells, summed in the same order as _row_cost
-                if metric == 1:  # l1
-                    xr = xt[0, sa:ea]
-                    yr = yrt[0, q:q + w]
-                    for k in range(w):
-                        c[k] = abs(xr[k] - yr[k])
-                    for t in range(1, xt.shape[0]):
-                        xr = xt[t, sa:ea]
-                        yr = yrt[t, q:q + w]
-                        for k in range(w):
-                            c[k] += abs(xr[k] - yr[k])
-                else:
-                    d = xt.shape[0]
-                    t = 0
-                    if d >= 4:
-                        xa, xb, xc, xd = xt[0, sa:ea], xt[1, sa:ea], xt[2, sa:ea], xt[3, sa:ea]
-                        ya, yb, yc, yd = yrt[0, q:q + w], yrt[1, q:q + w], yrt[2, q:q + w], yrt[3, q:q + w]
-                        for k in range(w):
-                            g = xa[k] - ya[k]
-                            acc = g * g
-                            g = xb[k] - yb[k]
-                            acc += g * g
-                            g = xc[k] - yc[k]
-                            acc += g * g
-                            g = xd[k] - yd[k]
-                            c[k] = acc + g * g
-                        t = 4
-                    else:
-                        xa, ya = xt[0, sa:ea], yrt[0, q:q + w]
-                        for k in range(w):
-                            g = xa[k] - ya[k]
-                            c[k] = g * g
-                        t = 1
-                    while t + 4 <= d:
-                        xa, xb, xc, xd = xt[t, sa:ea], xt[t + 1, sa:ea], xt[t + 2, sa:ea], xt[t + 3, sa:ea]
-                        ya, yb, yc, yd = yrt[t, q:q + w], yrt[t + 1, q:q + w], yrt[t + 2, q:q + w], yrt[t + 3, q:q + w]
-                        for k in range(w):
-                            g = xa[k] - ya[k]
-                            acc = c[k] + g * g
-                            g = xb[k] - yb[k]
-                            acc += g * g
-                            g = xc[k] - yc[k]
-                            acc += g * g
-                            g = xd[k] - yd[k]
-                            c[k] = acc + g * g
-                        t += 4
-                    while t < d:
-                        xa, ya = xt[t, sa:ea], yrt[t, q:q + w]
-                        for k in range(w):
-                            g = xa[k] - ya[k]
-                            c[k] += g * g
-                        t += 1
-        for a in range(a0, a1):
-            sa = s[a]
-            ea = e[a]
-            w = ea - sa
-            cur = B[a % 3]
-            p1 = B[(a + 2) % 3]  # diagonal a-1
-            p2 = B[(a + 1) % 3]  # diagonal a-2
-            c = cbuf[a - a0]
-            o = doffs[a]
-            k0 = 0
-            if sa == 0 and w > 0:  # cell (0, a) of row 0: from its left, or a start (see _first_row)
-                if a > lo[0]:
-                    left = p1[1]
-                    dirs[o] = _LEFT if (not open_begin or left < 0.0) else _START
-                else:
-                    left = 0.0 if (open_begin or lo[0] == 0) else np.inf
-                    dirs[o] = _START
-                if open_begin and left > 0.0:
-                    left = 0.0
-                cur[1] = c[0] + left
-                k0 = 1
-            if w > k0:  # rows sa+k0 .. ea-1: up = p1[i], left = p1[i + 1], diagonal = p2[i]
-                i0 = sa + k0
-                up = p1[i0:ea]
-                lf = p1[i0 + 1:ea + 1]
-                dg = p2[i0:ea]
-                out = cur[i0 + 1:ea + 1]
-                cc = c[k0:w]
-                st = dirs[o + k0:o + w]
-                for k in range(w - k0):
-                    u = up[k]
-                    g = dg[k]
-                    l_ = lf[k]
-                    ug = u if u < g else g
-                    best = l_ if l_ < ug else ug
-                    ng = np.int64(g > best)
-                    st[k] = ng + (ng & np.int64(u > best))
-                    out[k] = cc[k] + best
-            cur[sa] = np.inf  # row sa - 1
-            if ea + 1 < B.shape[1]:
-                cur[ea + 1] = np.inf  # row ea
-            if ea == n and w > 0:
-                last[a - (n - 1) - lo[n - 1]] = cur[n]
-        a0 = a1
-
-
-@njit(cache=True, nogil=True)
-def _backtrack_diag(dirs, doffs, s, jend, n):
-    path = np.empty((n + jend + 1, 2), np.int64)
-    i = n - 1
-    j = jend
-    k = 0
-    while True:
-        path[k, 0] = i
-        path[k, 1] = j
-        k += 1
-        a = i + j
-        step = dirs[doffs[a] + i - s[a]]
-        if step == _START:
-            break
-        if step == _DIAG:
-            i -= 1
-            j -= 1
-        elif step == _UP:
-            i -= 1
-        else:
-            j -= 1
-    return path[:k][::-1].copy()
-
-
-# ---------------------------------------------------------------------------------------------
 # public API
 
 
@@ -678,35 +495,6 @@ def _run(forward, args: tuple, lo, hi, offs, open_begin, open_end, m: int) -> DT
     return DTWResult(distance=distance, path=path, cells=int(offs[-1]))
 
 
-def _diagonal_pays(lo, hi) -> bool:
-    """Monotone band, with anti-diagonals long enough for their vector loops to beat the wavefront."""
-    if len(lo) < 2 or np.any(np.diff(lo) < 0) or np.any(np.diff(hi) < 0):
-        return False
-    return int((hi - lo).sum()) >= _DIAGONAL_MIN_LENGTH * (len(lo) - 1 + int(hi[-1]))
-
-
-def _run_diag(x, yt, lo, hi, code, open_begin, open_end) -> DTWResult | None:
-    n, m = len(lo), yt.shape[1]
-    s, e = _diagonals(lo, hi)
-    doffs = band_offsets(s, e)
-    dirs = np.empty(doffs[-1], np.uint8)
-    last = np.full(int(hi[-1] - lo[-1]), np.inf)
-    cbuf = np.empty((_DIAG_GROUP, int((e - s).max())), np.float64)
-    B = np.empty((3, n + 2), np.float64)
-    xt, yrt = np.ascontiguousarray(x.T), np.ascontiguousarray(yt[:, ::-1])
-    _forward_diag(xt, yrt, lo, s, e, doffs, code, bool(open_begin), dirs, last, cbuf, B, _DIAG_CHUNK)
-    if open_end:
-        jend = int(lo[n - 1] + np.argmin(last))
-    else:
-        jend = m - 1
-        if not lo[n - 1] <= jend < hi[n - 1]:
-            raise ConstraintError(f"the search band does not contain the fixed end ({n - 1}, {m - 1})")
-    distance = float(last[jend - lo[n - 1]])
-    if not np.isfinite(distance):
-        return None
-    return DTWResult(distance=distance, path=_backtrack_diag(dirs, doffs, s, jend, n), cells=int(doffs[-1]))
-
-
 def _unreachable_message(row_min, lo, hi, open_begin) -> str:
     if not open_begin and lo[0] != 0:
         return f"the search band does not contain the fixed start (0, 0) (row 0 starts at column {lo[0]})"
@@ -725,10 +513,6 @@ def dtw(x, y, lo, hi, metric: str = "sqeuclidean", open_begin: bool = False, ope
     "l1" (other costs: band_cost, then dtw_cost). Memory: one byte per band cell plus five rows."""
     x, y, lo, hi, code = _prepare(x, y, lo, hi, metric, allowed=("sqeuclidean", "l1"))
     yt = np.ascontiguousarray(y.T)
-    if _DIAGONAL and _diagonal_pays(lo, hi):
-        result = _run_diag(x, yt, lo, hi, code, open_begin, open_end)
-        if result is not None:
-            return result  # None: no finite path; the row kernel below says why
     offs = band_offsets(lo, hi)
     buf = np.empty((4, int((hi - lo).max())), np.float64)
     return _run(_forward_features, (x, yt, lo, hi, offs, code, buf), lo, hi, offs, open_begin, open_end, yt.shape[1])
@@ -755,6 +539,4 @@ def warm_up() -> None:
     x, y = rng.normal(size=(4, 2)), rng.normal(size=(5, 2))
     lo, hi = full_band(4, 5)
     dtw(x, y, lo, hi, metric="l1")  # the row kernels (metric is a run-time argument)
-    z = rng.normal(size=(2 * _DIAGONAL_MIN_LENGTH + 8, 1))
-    dtw(z, z, *full_band(len(z), len(z)))  # the anti-diagonal kernel (diagonals long enough)
     dtw_cost(band_cost(x, y, lo, hi), lo, hi, 5, open_begin=True)
