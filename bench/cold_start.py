@@ -10,11 +10,17 @@ the steady-state reference. A job is splice_motions on a real pair (bench/pairs.
 wave, 24 s of body at 60 fps, hand at 120 fps), built before any timing. The script also checks
 that every numba kernel in handsplice is cache=True, and that a job after warm_up() compiles
 nothing new (no new signatures on any kernel).
+
+Then the service as a fresh clone's `make run` starts it: `handsplice serve --workers 1` on a free
+port with an empty NUMBA_CACHE_DIR and data folder, timed to its first /readyz 200 (the worker
+registers only after warm_up()), and one job through the HTTP API (bench/load.py's pair), timed
+from its POST until it succeeded; then again on the cache the first start filled.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -79,6 +85,47 @@ def spawn(cache_dir: str, warm: bool) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+def serve_case(cache_dir: str) -> dict:
+    """`handsplice serve --workers 1` on `cache_dir`: seconds to the first ready worker, then one job."""
+    import httpx
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    from load import BODY, HAND, free_port
+
+    port = free_port()
+    with tempfile.TemporaryDirectory() as data:
+        env = {k: v for k, v in os.environ.items() if not k.startswith("HANDSPLICE_") and k != "REDIS_URL"}
+        env.update(NUMBA_CACHE_DIR=cache_dir, HANDSPLICE_DATA_DIR=data, HANDSPLICE_LOG_LEVEL="warning")
+        t0 = time.perf_counter()
+        proc = subprocess.Popen([str(Path(sys.executable).parent / "handsplice"), "serve", "--port", str(port),
+                                 "--workers", "1"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        client = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60)
+        try:
+            while True:
+                if proc.poll() is not None or time.perf_counter() - t0 > 600:
+                    raise SystemExit("handsplice serve died or was not ready within 600 s")
+                try:
+                    if client.get("/readyz", timeout=1).status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                time.sleep(0.1)
+            ready = time.perf_counter() - t0
+            t = time.perf_counter()
+            job = client.post("/v1/jobs", files={"body": (BODY.name, BODY.read_bytes()),
+                                                 "hand": (HAND.name, HAND.read_bytes())}).json()
+            while job["status"] not in ("succeeded", "failed", "canceled"):
+                time.sleep(0.1)
+                job = client.get(job["links"]["self"]).json()
+            if job["status"] != "succeeded":
+                raise SystemExit(f"job {job['status']}: {job.get('error')}")
+            return {"ready_s": ready, "job_s": time.perf_counter() - t}
+        finally:
+            client.close()
+            proc.terminate()
+            proc.wait(60)
+
+
 def main() -> None:
     if len(sys.argv) > 2 and sys.argv[1] == "--child":
         child(sys.argv[2] == "warm")
@@ -101,6 +148,11 @@ def main() -> None:
     cold, warm = rows[0][1]["warm_up_s"], rows[1][1]["warm_up_s"]
     print(f"warm_up: compile {cold:.2f} s, load from cache {warm:.2f} s (x{cold / warm:.1f}); first job after "
           f"warm_up vs steady state: {rows[1][1]['first_job_s'] / rows[1][1]['second_job_s']:.2f}x")
+    with tempfile.TemporaryDirectory() as c:
+        for label in ("empty cache", "warm cache"):
+            r = serve_case(c)
+            print(f"handsplice serve --workers 1, {label}: first worker ready {r['ready_s']:.1f} s, "
+                  f"first job (POST to succeeded) {r['job_s']:.2f} s")
 
 
 if __name__ == "__main__":
