@@ -92,7 +92,8 @@ def timecode_band(n: int, m: int, s: Settings, ks: list[Knot], c: TimeConstraint
     lo, hi, _ = automatic_band(n, m, s)
     line = np.interp(np.arange(n) / rate, prior.body_t, prior.hand_t) * rate
     radius = prior.window_s * rate
-    lo, hi = bands.intersect((lo, hi), bands.around_line(line, m, radius))
+    wlo, whi = bands.around_line(line, m, radius)
+    lo, hi = np.maximum(lo, wlo), np.minimum(hi, whi)  # may be infeasible: constraint_band says so
     lo, hi = widened(lo, hi, m, ks, rate, int(math.ceil(radius)))
     try:
         return constraint_band(n, m, ks, c, rate, lo, hi, s.open_ends), None
