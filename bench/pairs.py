@@ -126,8 +126,18 @@ def load_source(name: str) -> Motion:
 
 def make_pair(name: str, seed: int = 0, hard: bool = True, lead: float = 1.0, **knobs) -> Pair:
     """knobs override the hard-case distortions: variation_deg, noise, gain_range, sway_deg, tempo_range,
-    holds, body_fps, hand_fps; forearm=False makes a hand clip that starts at the wrist; z_up=True a Z-up capture volume."""
+    holds, body_fps, hand_fps; forearm=False makes a hand clip that starts at the wrist; z_up=True a Z-up capture volume.
+
+    clean=True: the same performance captured twice, differing only in timing: the hard case's
+    tempo warp and holds (one in each clip), the frame rates and (unless lead_in_out=False, which
+    suits fixed endpoints) the hand's lead-in and lead-out; no amplitude change, variation, noise,
+    sway, capture tilt or rig calibration (the capture frame's yaw, units and origin still differ:
+    a change of coordinates, not of the motion). The random draws are those of the hard case, so
+    a seed gives the same warp either way."""
     rng = np.random.default_rng(seed)
+    if knobs.get("clean"):
+        hard = True
+        knobs = {"variation_deg": 0.0, "noise": 0.0, "gain_range": (1.0, 1.0), "sway_deg": 0.0, **knobs}
     src = load_source(name)
     rot = local_rotations(src)
     duration = (src.n_frames - 1) * src.frame_time
@@ -143,6 +153,8 @@ def make_pair(name: str, seed: int = 0, hard: bool = True, lead: float = 1.0, **
 
     # Hand: a different performance of the same gesture.
     lead_in, lead_out = rng.uniform(0.3, lead, size=2)
+    if not knobs.get("lead_in_out", True):
+        lead_in = lead_out = 0.0
     tempo = knobs.get("tempo_range", (0.5, 2.0) if hard else (0.8, 1.25))
     hand_holds = [(a + rng.uniform(0.2, 0.4) * (b - a), rng.uniform(0.3, 0.6))] if hard else []
     if not knobs.get("holds", True):
@@ -183,6 +195,8 @@ def _resample_body(src: Motion, rot: np.ndarray, s_body: np.ndarray, finger_join
 def _hand_session(rng, src, rot, s_hand, arms, hard, settings, knobs) -> Motion:
     dt = 1 / knobs.get("hand_fps", HAND_FPS)
     n = len(s_hand)
+    clean = bool(knobs.get("clean"))
+    rig = 0.0 if clean else 1.0  # clean: the same rig and calibration in both sessions
     q = _sample(rot, src.fps, s_hand)
 
     # Still torso: everything above the arms at its mean pose, with a slight sway; no locomotion.
@@ -204,7 +218,8 @@ def _hand_session(rng, src, rot, s_hand, arms, hard, settings, knobs) -> Motion:
         gains[side] = round(float(gain), 3)
         for part in ARM_PARTS:
             j = getattr(arm, part)
-            q[:, j] = _scale_about_mean(q[:, j], gain * rng.uniform(0.9, 1.1))
+            jitter = rng.uniform(0.9, 1.1)
+            q[:, j] = _scale_about_mean(q[:, j], 1.0 if clean else gain * jitter)
             vary = Rotation.from_rotvec(_smooth_noise(rng, n, dt, 0.5, 3) * np.radians(knobs.get("variation_deg", 3.0 if hard else 1.0)) / np.sqrt(3))
             q[:, j] = (Rotation.from_quat(q[:, j]) * vary).as_quat()
     settings["arm_gain"] = gains
@@ -217,25 +232,25 @@ def _hand_session(rng, src, rot, s_hand, arms, hard, settings, knobs) -> Motion:
 
     # Capture frame and rig of the hand session.
     yaw = rng.uniform(-180, 180)
-    tilt = rng.normal(0, 4 if hard else 1, size=2)
+    tilt = rng.normal(0, 4 if hard else 1, size=2) * rig
     capture = Rotation.from_euler("YXZ", [yaw, tilt[0], tilt[1]], degrees=True)
     if knobs.get("z_up"):  # a capture volume whose up axis is Z
         capture = Rotation.from_euler("x", 90, degrees=True) * capture
     units = rng.choice([1.0, 2.54, 0.1])
     shift = rng.uniform(-50, 50, size=3)
     settings.update(capture_yaw_deg=round(float(yaw), 1), units=float(units))
-    bone = rng.uniform(0.95, 1.05)
+    bone = 1.0 + (rng.uniform(0.95, 1.05) - 1.0) * rig
     noise_pos = knobs.get("noise", 0.003) * float(np.linalg.norm(src.joints[arms["left"].hand].offset))
 
     joints = [_joint("HandRoot", -1, [0, 0, 0], ["Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation"])]
     columns: list[np.ndarray] = [np.zeros((n, 6))]
     order = "XZY"  # another channel order than the body's
     for side, arm in arms.items():
-        calib_f = Rotation.from_rotvec(rng.normal(0, np.radians(10), 3))
-        wrist_offset = Rotation.from_rotvec(rng.normal(0, np.radians(3 if hard else 1), 3))
+        calib_f = Rotation.from_rotvec(rng.normal(0, np.radians(10), 3) * rig)
+        wrist_offset = Rotation.from_rotvec(rng.normal(0, np.radians(3 if hard else 1), 3) * rig)
         fa = arm.forearm
         fa_rot = capture * Rotation.from_quat(grot[:, fa]) * calib_f
-        fa_rot = Rotation.from_rotvec(rng.normal(0, np.radians(0.3), (n, 3))) * fa_rot
+        fa_rot = Rotation.from_rotvec(rng.normal(0, np.radians(0.3), (n, 3)) * rig) * fa_rot
         fa_pos = capture.apply(pos[:, fa]) * units + shift + rng.normal(0, noise_pos * units, (n, 3))
         if knobs.get("forearm", True):
             fa_index = len(joints)
