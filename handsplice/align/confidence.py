@@ -83,7 +83,10 @@ def fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None =
     confidence = sharpness(fb, fh, columns, rate)
     if not confidence.any():  # a clip that never moves: no match is better determined than another
         confidence = np.ones_like(confidence)
-    confidence = (confidence / (np.mean(confidence) + 1e-12)) ** 2
+    # weight = sharpness, the squared rate of change of the features: the inverse variance of a
+    # match's position (a squared weight let slow but well-matched motion, as around a hold's
+    # corners, count for nothing beside the smoother, which then rounded the corner)
+    confidence = confidence / (np.mean(confidence) + 1e-12)
     stiffness = s.stiffness * (rate / 60.0) ** 4  # second differences shrink with the rate squared
     scale = None if s.outlier_s is None else s.outlier_s * rate
     if prior is not None:

@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 from handsplice.align import band as bands
 from handsplice.align.confidence import fit_warp, match_confidence
 from handsplice.align.constraints import Knot, check_feasible, fit_bounds, knots, slope_floor
-from handsplice.align.dtw import band_cost, dtw_cost
+from handsplice.align.dtw import band_cost, band_offsets, dtw_cost
 from handsplice.align.features import ArmTrack, rotated
 from handsplice.align.frames import find_capture_rotation, match_rotation
 from handsplice.align.grid import constraint_band, grid_rate, pass1_band
@@ -185,6 +185,21 @@ def _pass2_cost(b2, h2, fb, fh, lo, hi, s: Settings) -> np.ndarray:
         side *= scale
         cost += side
         del side
+    return _regret(cost, lo, hi)
+
+
+def _regret(cost: np.ndarray, lo: np.ndarray, hi: np.ndarray, rows: int = 4096) -> np.ndarray:
+    """Each cell's cost above the best of its row, in place. The DTW sums its cells' costs, so
+    with raw costs a path that visits fewer cells wins: where one performer pauses, the true path
+    runs straight through the held frames (many cells in one row or column) and a path that
+    shares the hold out diagonally over the frames around it is cheaper, a corner 100-200 ms
+    off. Measured from each body frame's best match, cells near it cost about nothing however
+    many the path takes."""
+    offs = band_offsets(lo, hi)
+    best = np.minimum.reduceat(cost, offs[:-1])
+    for start in range(0, len(lo), rows):  # a row block at a time: long takes have tens of millions of cells
+        stop = min(start + rows, len(lo))
+        cost[offs[start]:offs[stop]] -= np.repeat(best[start:stop], hi[start:stop] - lo[start:stop])
     return cost
 
 
