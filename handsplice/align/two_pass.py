@@ -176,7 +176,8 @@ def _palms_matched(body: list[ArmTrack], hand: list[ArmTrack], cols: np.ndarray)
 
 def _pass2_cost(b2, h2, fb, fh, lo, hi, s: Settings) -> np.ndarray:
     """Palm angle (the paper's pass 2) plus the orientation features, each scaled to its median
-    in the band. Built in place, one side at a time: long takes have tens of millions of cells."""
+    in the band, then measured from each row's best (_regret). Built in place, one side at a
+    time: long takes have tens of millions of cells."""
     cost = band_cost(fb, fh, lo, hi, metric="sqeuclidean")
     cost *= (1 - s.palm_weight) / (_median(cost) + 1e-9)
     scale = s.palm_weight / (_palm_angle_median(b2, h2, lo, hi) + 1e-9)
