@@ -188,7 +188,7 @@ MULTIPART_DOC = {
             "metadata": {"type": "string", "description": "JSON object you own (asset id, shot, take), returned with the job.",
                          "example": '{"asset": "chr_hero", "shot": "sh010", "take": 12}'},
             "from_job": {"type": "string", "description": "Instead of body and hand: the id of an earlier job whose stored "
-                         "inputs to reuse (nothing is uploaded again). Parts left out (constraints, options, metadata) "
+                         "inputs to reuse (nothing is uploaded again). Parts left out (constraints, options, metadata, notify) "
                          "are that job's; the new job's parent_job names it."},
             "notify": {"type": "string", "description": "JSON, schema Notify: a webhook called when the job ends.",
                        "example": '{"url": "https://ci.example.com/hooks/handsplice", "events": ["succeeded", "failed"]}'},
@@ -240,6 +240,8 @@ async def submit(request: Request, response: Response, c: C, who: P, idempotency
                 metadata = metadata if "metadata" in upload.fields else parent.metadata
             notify = await run_in_threadpool(notify_part, json_parts.parse(upload.fields.get("notify") or b"", "notify",
                                                                             "notify_invalid", json_parts.DOCUMENT))
+            if parent is not None and "notify" not in upload.fields:
+                notify = parent.notify  # the pipeline that asked to hear about the take hears of its fix too
             rec = await run_in_threadpool(_check_and_enqueue, c, job_id, upload, constraints, options, metadata, idem,
                                           who, parent, notify)
         except jobs.Duplicate as d:

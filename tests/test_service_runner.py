@@ -4,7 +4,6 @@ clean up on the retention schedule, and all stop on SIGTERM or Ctrl-C (SIGINT) l
 from __future__ import annotations
 
 import re
-import select
 import signal
 import subprocess
 import sys
@@ -17,17 +16,19 @@ from conftest import REPO, free_port, service_env, wait_until
 
 
 def start(tmp_path, workers: int = 1, **extra):
+    """`serve` with its output (API, workers, Redis) going to a file: a pipe nobody reads fills up
+    and blocks every process that logs, which is a test artefact, not the product."""
     env = {k: v for k, v in service_env("", tmp_path / "data", "handsplice", **extra).items() if k != "REDIS_URL"}
     port = free_port()
+    log = tmp_path / "serve.log"
     proc = subprocess.Popen([sys.executable, "-m", "service", "--port", str(port), "--workers", str(workers)],
-                            env=env, cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    banner, deadline = "", time.monotonic() + 90
-    while "stop with Ctrl-C" not in banner:
+                            env=env, cwd=REPO, stdout=open(log, "wb"), stderr=subprocess.STDOUT)
+    proc.log = log
+    deadline = time.monotonic() + 90
+    while "stop with Ctrl-C" not in (banner := log.read_text(errors="replace")):
         assert proc.poll() is None, banner
         assert time.monotonic() < deadline, f"no banner in 90 s:\n{banner}"
-        if select.select([proc.stdout], [], [], 1)[0]:
-            banner += proc.stdout.readline()
+        time.sleep(0.2)
     assert f"listening on http://127.0.0.1:{port}" in banner
     redis_pid = int(re.search(r"redis-server pid (\d+)", banner).group(1))
     return proc, f"http://127.0.0.1:{port}", redis_pid
@@ -39,7 +40,7 @@ def family(proc, redis_pid) -> list[psutil.Process]:
 
 def assert_all_gone(procs, proc, timeout=40):
     proc.wait(timeout)
-    assert proc.returncode == 0, proc.stdout.read()
+    assert proc.returncode == 0, proc.log.read_text(errors="replace")[-3000:]
     _, alive = psutil.wait_procs(procs, timeout=5)
     assert not alive, f"left running: {[(p.pid, p.cmdline()) for p in alive]}"
 

@@ -186,6 +186,26 @@ def test_only_the_events_asked_for_and_failed_and_canceled_ends(hooked, receiver
     Webhook(SECRET).verify(r["body"], r["headers"])
 
 
+def test_a_resubmission_from_the_qc_page_notifies_whoever_the_first_job_notified(hooked, receiver, mocap_dir):
+    """from_job without a notify part keeps the parent's webhook; with one, uses its own."""
+    with Client(hooked) as hs:
+        first = _submit(hs, mocap_dir, {"url": f"{receiver}/pipeline", "events": ["succeeded"]})
+        assert hs.wait(first.id, timeout=120).status == "succeeded"
+        fixed = hs.http.post("/v1/jobs", files={"from_job": (None, first.id)})
+        assert fixed.status_code == 202, fixed.text
+        fixed = fixed.json()
+        assert fixed["notify"] == {"url": f"{receiver}/pipeline", "events": ["succeeded"]}
+        assert hs.wait(fixed["id"], timeout=120).status == "succeeded"
+        (delivery,) = _deliveries(hs, fixed["id"], 1, "delivered")
+        elsewhere = hs.http.post("/v1/jobs", files={"from_job": (None, first.id),
+                                                    "notify": (None, f'{{"url": "{receiver}/other"}}')})
+        assert elsewhere.status_code == 202 and elsewhere.json()["notify"]["url"] == f"{receiver}/other"
+        hs.cancel(elsewhere.json()["id"])
+    bodies = [json.loads(r["body"]) for r in Receiver.requests("/pipeline")]
+    assert sorted(b["id"] for b in bodies) == sorted([first.id, fixed["id"]])
+    assert next(b for b in bodies if b["id"] == fixed["id"])["parent_job"] == first.id
+
+
 def test_a_slow_receiver_does_not_hold_the_splice_worker(hooked, receiver, mocap_dir):
     """The receiver holds the first delivery open; meanwhile the one splice worker takes and
     finishes another job. Released, the delivery completes."""
