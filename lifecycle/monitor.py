@@ -4,7 +4,9 @@ after its worker vanished.
 
 - running, lease lapsed: the worker stopped renewing it (killed, machine gone, Redis lost it).
 - queued for longer than lost_after_s, and RQ no longer holds its delivery waiting (a worker
-  took it and died before starting it, or the delivery was lost)."""
+  took it and died before starting it, or the delivery was lost). A delivery a worker took off
+  the queue but never started sits in RQ's intermediate queue still saying `queued`: that is
+  not waiting either."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import logging
 import time
 
 import redis
+from rq import Queue
 from rq.exceptions import NoSuchJobError
 from rq.job import Job as RQJob
 from rq.job import JobStatus as RQStatus
@@ -33,10 +36,17 @@ def _delivery(conn: redis.Redis, job_id: str, token: str | None, t: float, lost_
     except NoSuchJobError:
         return False, None
     status = job.get_status()
+    if status == RQStatus.QUEUED and _taken_not_started(conn, job):
+        return False, "taken off the queue by a worker that never started it"
     if status in WAITING:
         return True, status
     taken = job.started_at.timestamp() if status == RQStatus.STARTED and job.started_at else None
     return taken is not None and taken > t - lost_after_s, status
+
+
+def _taken_not_started(conn: redis.Redis, job: RQJob) -> bool:
+    queue = Queue(job.origin, connection=conn)
+    return conn.lpos(queue.intermediate_queue.key, job.id) is not None and job.id not in queue.started_job_registry
 
 
 def find_lost(settings: LifecycleSettings, records: Records, at: float | None = None) -> dict[str, int]:

@@ -152,6 +152,25 @@ def test_monitor_requeues_a_delivery_lost_before_it_started(env):
     assert RQJob.fetch(jobs.rq_id(rec.id, again.attempt), connection=conn).get_status() == "queued"
 
 
+def test_monitor_requeues_a_delivery_a_dying_worker_took_off_the_queue(env):
+    """A worker's BLMOVE moves the delivery to RQ's intermediate queue; the worker dies before
+    starting it. RQ still says `queued`, but nobody will run it: the monitor queues a new attempt."""
+    from rq import Queue
+
+    settings, conn, records, _ = env
+    rec = new_job(settings, conn, records)
+    queue = Queue(settings.queue, connection=conn)
+    rq_job = jobs.rq_id(rec.id, rec.attempt)
+    assert conn.lmove(queue.key, queue.intermediate_queue.key, "RIGHT", "LEFT").decode() == rq_job
+    assert RQJob.fetch(rq_job, connection=conn).get_status() == "queued"
+    assert find_lost(settings, records)["queued"] == 0  # not yet: a live worker may be starting it
+    assert find_lost(settings, records, at=time.time() + settings.lost_after_s + 1)["queued"] == 1
+    again = records.get(rec.id)
+    assert again.status == "queued" and again.attempt != rec.attempt
+    assert conn.lpos(queue.key, jobs.rq_id(rec.id, again.attempt)) is not None
+    assert attempts.start(settings, records, rec.id, rec.attempt, "late worker") is None  # the stranded one is void
+
+
 def test_progress_is_best_effort(env):
     from worker.tasks import _Progress
 

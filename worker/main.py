@@ -8,6 +8,7 @@ one again if it dies."""
 from __future__ import annotations
 
 import ctypes
+import faulthandler
 import logging
 import multiprocessing as mp
 import multiprocessing.connection
@@ -21,6 +22,7 @@ import time
 import psutil
 import redis
 from rq import Worker
+from rq import scheduler as rq_scheduler
 from rq.utils import now
 
 from api_schema.jobs import JobError
@@ -92,6 +94,26 @@ def _attempt(job) -> tuple[str, str | None]:
     """(job id, attempt token) of an RQ delivery (see lifecycle.jobs.push_attempt)."""
     args = list(job.args or ())
     return (args + [None, None])[0], (args + [None, None])[1]
+
+
+class _Scheduler(rq_scheduler.RQScheduler):
+    """RQ's scheduler process, killed with the worker that forked it. It inherits the worker's
+    Redis sockets; outliving a SIGKILLed worker, it kept the socket of the worker's pending BLMOVE
+    open, so Redis handed the next job to that dead worker: moved to the intermediate queue and
+    never run."""
+
+    def start(self):
+        self._status = self.Status.STARTED
+        self._connection = None  # as RQ's own: a Redis client does not cross the fork
+        self._process = mp.get_context("fork").Process(target=_run_scheduler, args=(self, os.getpid()),
+                                                       name="Scheduler")
+        self._process.start()
+        return self._process
+
+
+def _run_scheduler(scheduler: _Scheduler, worker_pid: int) -> None:
+    _die_with(worker_pid)
+    rq_scheduler.run(scheduler)
 
 
 class HandspliceWorker(Worker):
@@ -185,6 +207,26 @@ class HandspliceWorker(Worker):
                 self.handle_work_horse_killed(job, None, None, None)
             raise
 
+    def _start_scheduler(self, burst: bool = False, logging_level: str | None = "INFO", date_format=None,
+                         log_format=None):
+        """RQ's, with a scheduler that dies with this worker (_Scheduler)."""
+        kwargs = {k: v for k, v in (("date_format", date_format), ("log_format", log_format)) if v is not None}
+        self.scheduler = _Scheduler(self.queues, connection=self.connection,
+                                    logging_level=logging_level if logging_level is not None else self.log.level,
+                                    serializer=self.serializer, job_class=self.job_class,
+                                    queue_class=self.queue_class, **kwargs)
+        self.scheduler.acquire_locks()
+        if self.scheduler.acquired_locks:
+            if burst:
+                try:
+                    self.scheduler.register_birth()
+                    self.scheduler.enqueue_scheduled_jobs()
+                finally:
+                    self.scheduler.release_locks()
+                    self.scheduler.register_death()
+            else:
+                self.scheduler.start()
+
     def subscribe(self):
         """As RQ's, with a 1 s pubsub poll instead of 60 s: once unsubscribed, redis-py's pubsub
         thread sleeps out that timeout and stop() joins it, so a worker told to stop right
@@ -238,6 +280,7 @@ def run(n: int = 1, burst: bool = False, webhooks: bool = False) -> int:
     `webhooks`, they deliver webhooks (their own queue) instead of splicing: no numba to warm."""
     settings = get_settings()
     logs.configure(settings.log_level)  # JSON lines
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: every thread's stack on stderr
     if not settings.redis_url:
         print("handsplice worker: REDIS_URL is not set. Point it at the Redis the API uses, "
               "e.g. REDIS_URL=redis://host:6379/0 (`handsplice serve` starts its own workers).", file=sys.stderr)
