@@ -71,30 +71,43 @@ def _project(fb, fh, j, k, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
     return t, residual
 
 
+def match_weights(fb, fh, path, n_rows, rate, s: Settings) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's sub-sample match and its weight in the warp fit (mean 1 over the clip)."""
+    columns = subsample(fb, fh, path_to_columns(path, n_rows))
+    weight = sharpness(fb, fh, columns, rate)
+    if not weight.any():  # a clip that never moves: no match is better determined than another
+        return columns, np.ones_like(weight)
+    # weight = sharpness, the squared rate of change of the features: the inverse variance of a
+    # match's position (a squared weight let slow but well-matched motion, as around a hold's
+    # corners, count for nothing beside the smoother, which then rounded the corner) ...
+    weight = weight / np.mean(weight)
+    # ... except where the arms are still: there every column matches about equally well and the
+    # DTW's tie-break places the whole stretch's matches together, so their errors do not average
+    # out; under `still_sharpness` of the mean a match's weight falls off as its square, leaving
+    # the stretch to the smoother, which continues the tempo of the well-matched motion beside it
+    weight = weight * weight / (weight + s.still_sharpness)
+    return columns, weight / np.mean(weight)
+
+
 def fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None = None,
-             bounds: list[Bound] = (), min_slope: float | np.ndarray = MIN_SLOPE) -> tuple[np.ndarray, np.ndarray]:
+             bounds: list[Bound] = (), min_slope: float | np.ndarray = MIN_SLOPE,
+             prior_weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Smooth monotone warp (hand grid column per body grid row) through the confident part of a
     DTW path, and exactly within every bound; `fb`, `fh` are soft-sign features on this grid,
     which say where the clips move. Where the matches are weak the warp follows `prior` (the
-    previous pass) if given, else the tempo of the confident matches. Returns the warp and each
-    row's sub-sample match (for match_confidence)."""
-    columns = subsample(fb, fh, path_to_columns(path, n_rows))
+    previous pass, weighted per row by `prior_weights`: its own match weights) if given, else the
+    tempo of the confident matches. Returns the warp, each row's sub-sample match (for
+    match_confidence) and its weight (match_weights)."""
+    columns, confidence = match_weights(fb, fh, path, n_rows, rate, s)
     matched = columns
-    confidence = sharpness(fb, fh, columns, rate)
-    if not confidence.any():  # a clip that never moves: no match is better determined than another
-        confidence = np.ones_like(confidence)
-    # weight = sharpness, the squared rate of change of the features: the inverse variance of a
-    # match's position (a squared weight let slow but well-matched motion, as around a hold's
-    # corners, count for nothing beside the smoother, which then rounded the corner)
-    confidence = confidence / (np.mean(confidence) + 1e-12)
     stiffness = s.stiffness * (rate / 60.0) ** 4  # second differences shrink with the rate squared
     scale = None if s.outlier_s is None else s.outlier_s * rate
     if prior is not None:
-        weight = s.prior_weight
+        weight = s.prior_weight if prior_weights is None else s.prior_weight * prior_weights
         columns = (confidence * columns + weight * prior) / (confidence + weight)
         fit = confident_fit(columns, confidence + weight, stiffness, None, 0.0, s.robust_iterations, scale,
                             bounds, min_slope)
-        return fit, matched
+        return fit, matched, confidence
     rows = np.arange(n_rows, dtype=float)
     w = confidence / confidence.sum()
     r_mean, c_mean = w @ rows, w @ columns
@@ -102,7 +115,7 @@ def fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None =
     tempo_prior = s.tempo_weight * (rate / 60.0) ** 2 / (1.0 + 20.0 * confidence)  # only where matches are weak
     fit = confident_fit(columns, confidence, stiffness, tempo, tempo_prior, s.robust_iterations, scale,
                         bounds, min_slope)
-    return fit, matched
+    return fit, matched, confidence
 
 
 CONFIDENCE_SCATTER_S = 0.012  # matches this far from the warp, on average, give confidence 0.5

@@ -27,6 +27,7 @@ class Settings:
     refine_iterations: int = 2
     capture_rounds: int = 2  # alignments run; each after the first starts from the last one's frame
     prior_weight: float = 0.05  # pass-2 fit: pull towards the pass-1 warp where matches are weak
+    still_sharpness: float = 0.2  # warp fit: matches under this fraction of the mean sharpness fade quadratically
     outlier_s: float | None = None  # warp fit: if set, matches this far (s) from the warp lose their pull
     robust_iterations: int = 3  # warp fit: reweightings that let the tempo change abruptly
     open_ends: bool = False

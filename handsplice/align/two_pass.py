@@ -127,8 +127,8 @@ def _two_passes(body, hand, n_body, n_hand, ks: list[Knot], c: TimeConstraints, 
     rate2 = grid_rate(n_body, body_fps, rate2)
     b2, h2 = resampled(body, n_body, rate2), resampled(hand, n_hand, rate2)
     n2, m2 = b2[0].n_frames, h2[0].n_frames
-    coarse_cols, _ = fit_warp(soft_signs(b1, rate1, s), soft_signs(h1, rate1, s), r1.path, n1, rate1, s,
-                              bounds=fit_bounds(ks, rate1, n1), min_slope=slope_floor(ks, rate1, n1))
+    coarse_cols, _, coarse_weights = fit_warp(soft_signs(b1, rate1, s), soft_signs(h1, rate1, s), r1.path, n1,
+                                              rate1, s, bounds=fit_bounds(ks, rate1, n1), min_slope=slope_floor(ks, rate1, n1))
     fine_cols = np.interp(np.arange(n2) / rate2 * rate1, np.arange(len(f_body)), coarse_cols) * rate2 / rate1
     h2 = _palms_matched(b2, h2, np.clip(np.round(fine_cols), 0, m2 - 1).astype(np.int64))
     span = slice(int(np.floor(max(fine_cols.min(), 0))), int(np.ceil(min(fine_cols.max(), m2 - 1))) + 1)
@@ -148,9 +148,13 @@ def _two_passes(body, hand, n_body, n_hand, ks: list[Knot], c: TimeConstraints, 
     r2 = dtw_cost(cost, lo2, hi2, m2, open_begin=s.open_ends, open_end=s.open_ends)
     pass2 = PassResult(rate2, r2.distance, r2.path, lo2, hi2, n2, m2)
 
-    columns, matched = fit_warp(fb, fh, r2.path, n2, rate2, s, prior=fine_cols,
-                                      bounds=fit_bounds(ks, rate2, n2, body_fps, n_body),
-                                      min_slope=slope_floor(ks, rate2, n2))
+    # pass 1's warp pulls only where pass 1's own matches were determined: in a stretch where
+    # both clips are still it is a guess too, and the smoother's continuation of pass 2's
+    # well-matched tempo is the better one
+    prior_weights = np.interp(np.arange(n2) / rate2 * rate1, np.arange(n1), coarse_weights)
+    columns, matched, _ = fit_warp(fb, fh, r2.path, n2, rate2, s, prior=fine_cols, prior_weights=prior_weights,
+                                   bounds=fit_bounds(ks, rate2, n2, body_fps, n_body),
+                                   min_slope=slope_floor(ks, rate2, n2))
     _check_honoured(columns, ks, rate2, n2, body_fps, n_body)
     hand_time, unmatched = _to_body_frames(columns, r2.path, n2, m2, rate2, n_body, body_fps, s)
     hand_time = np.clip(hand_time, 0.0, (n_hand - 1) / hand[0].fps)
