@@ -6,7 +6,9 @@ in timing (tempo warp, a hold in each clip, frame rates, lead-in/out). Prints a 
 
 Open endpoints run with the hand's lead-in and lead-out, fixed endpoints without them. Beside the
 finished warp, the table gives the error of pass 2's raw path (per-row mean column) and of its
-sub-sample matches, so an error can be traced to the search or to the fit."""
+sub-sample matches, so an error can be traced to the search or to the fit; and how far the spliced
+fingers are from the clip's own (degrees) on the frames over 100 ms, beside the p95 of the rest:
+where both clips are still, motion time says little about what a viewer sees."""
 
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pairs import MOCAP, SOURCES, make_pair  # noqa: E402
+from accuracy import finger_error_deg  # noqa: E402
 
 from handsplice.align.warp import path_to_columns  # noqa: E402
 from handsplice.pipeline import splice_motions  # noqa: E402
@@ -75,7 +78,10 @@ def case(clip: str, seed: int, endpoints: str, worst: int) -> tuple:
             if err[f] > LIMIT_MS:
                 print(f"    {clip}/s{seed}/{endpoints} frame {f}: {err[f]:.0f} ms (raw path {raw_err[f]:.0f} ms); "
                       f"{where(pair, int(f))}")
-    return _stats(err), _stats(raw_err)
+    fingers = finger_error_deg(pair, result.motion)
+    over = err > LIMIT_MS
+    finger = (float(fingers[over].max()) if over.any() else np.nan, float(np.percentile(fingers[~over], 95)))
+    return _stats(err), _stats(raw_err), finger
 
 
 def _stats(e):
@@ -93,19 +99,22 @@ def main() -> int:
     if not MOCAP.is_dir():
         print(f"no mocap data at {MOCAP}", file=sys.stderr)
         return 2
-    print(f"{'case':34s} {'median ms':>9s} {'p95 ms':>7s} {'max ms':>7s} {'>100':>5s}   raw path: {'p95':>6s} {'max':>6s}")
-    rows = []
+    print(f"{'case':34s} {'median ms':>9s} {'p95 ms':>7s} {'max ms':>7s} {'>100':>5s}   raw path: {'p95':>6s} {'max':>6s}"
+          f"   fingers°: {'max >100':>8s} {'p95 rest':>8s}")
+    rows, fingers_over = [], []
     for clip in args.clips.split(","):
         for seed in range(args.seeds):
             for endpoints in args.endpoints.split(","):
-                fit, raw = case(clip, seed, endpoints, args.worst)
+                fit, raw, finger = case(clip, seed, endpoints, args.worst)
                 rows.append(fit)
+                fingers_over.append(finger[0])
                 print(f"{clip + '/s' + str(seed) + '/' + endpoints:34s} {fit[0]:9.1f} {fit[1]:7.1f} {fit[2]:7.1f} "
-                      f"{fit[3]:5d}   {'':10s}{raw[1]:6.1f} {raw[2]:6.1f}")
+                      f"{fit[3]:5d}   {'':10s}{raw[1]:6.1f} {raw[2]:6.1f}   {'':10s}{finger[0]:8.2f} {finger[1]:8.2f}")
                 sys.stdout.flush()
     print(f"\n{len(rows)} cases: mean of medians {np.mean([r[0] for r in rows]):.1f} ms, mean of p95 "
           f"{np.mean([r[1] for r in rows]):.1f} ms, worst {max(r[2] for r in rows):.1f} ms; frames over "
-          f"{LIMIT_MS:.0f} ms in {sum(r[3] > 0 for r in rows)} cases ({sum(r[3] for r in rows)} frames)")
+          f"{LIMIT_MS:.0f} ms in {sum(r[3] > 0 for r in rows)} cases ({sum(r[3] for r in rows)} frames); "
+          f"fingers on those frames at most {np.nanmax(fingers_over + [0.0]):.2f}° off")
     return 0
 
 
