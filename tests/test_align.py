@@ -259,3 +259,19 @@ def test_confidence_is_per_body_frame_and_flags_where_the_error_is(pairs, aligne
         low_err.append(err[ok][order[:tenth]])
         high_err.append(err[ok][order[-tenth:]])
     assert np.median(np.concatenate(low_err)) > 1.5 * np.median(np.concatenate(high_err))
+
+
+@pytest.mark.parametrize("endpoints", ["fixed", "open"])
+def test_a_take_whose_passes_both_weigh_nothing_somewhere_still_gets_a_whole_warp(mocap_dir, endpoints):
+    """Bandai's dance (63 s) with ManipNet's cube hand (38 s): stretches where neither pass's
+    matches weigh anything once made the fit 0/0, and the whole warp came back as hand frame 0."""
+    from handsplice.pipeline import splice_files
+
+    r = splice_files(mocap_dir / "body_bandai_dataset-1_dance-short_normal_001.bvh",
+                     mocap_dir / "hand_manipnet_cube_med2_leftHand.bvh", options={"side": "left", "endpoints": endpoints})
+    frames = np.array([np.nan if v is None else v for v in r.alignment["hand_frame_for_body_frame"]])
+    matched = frames[~np.isnan(frames)]
+    assert len(matched) > 0.5 * len(frames) and np.all(np.diff(matched) >= -1e-9)
+    assert matched[-1] - matched[0] > 0.5 * (r.alignment["hand"]["frames"] - 1)  # it spans the clip, not one frame
+    if endpoints == "fixed":
+        assert frames[0] == 0 and frames[-1] == r.alignment["hand"]["frames"] - 1

@@ -104,10 +104,12 @@ def fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None =
     scale = None if s.outlier_s is None else s.outlier_s * rate
     if prior is not None:
         weight = s.prior_weight if prior_weights is None else s.prior_weight * prior_weights
-        columns = (confidence * columns + weight * prior) / (confidence + weight)
-        fit = confident_fit(columns, confidence + weight, stiffness, None, 0.0, s.robust_iterations, scale,
+        total = confidence + weight
+        # rows where neither pass weighs anything keep the prior's column (their weight stays ~0)
+        columns = np.where(total > 0, (confidence * columns + weight * prior) / np.where(total > 0, total, 1.0), prior)
+        fit = confident_fit(columns, total, stiffness, None, 0.0, s.robust_iterations, scale,
                             bounds, min_slope)
-        return fit, matched, confidence
+        return _finite(fit), matched, confidence
     rows = np.arange(n_rows, dtype=float)
     w = confidence / confidence.sum()
     r_mean, c_mean = w @ rows, w @ columns
@@ -115,7 +117,14 @@ def fit_warp(fb, fh, path, n_rows, rate, s: Settings, prior: np.ndarray | None =
     tempo_prior = s.tempo_weight * (rate / 60.0) ** 2 / (1.0 + 20.0 * confidence)  # only where matches are weak
     fit = confident_fit(columns, confidence, stiffness, tempo, tempo_prior, s.robust_iterations, scale,
                         bounds, min_slope)
-    return fit, matched, confidence
+    return _finite(fit), matched, confidence
+
+
+def _finite(fit: np.ndarray) -> np.ndarray:
+    """A warp with a NaN in it would splice as garbage (every frame at hand frame 0): fail instead."""
+    if not np.isfinite(fit).all():
+        raise FloatingPointError("the warp fit produced non-finite values")
+    return fit
 
 
 CONFIDENCE_SCATTER_S = 0.012  # matches this far from the warp, on average, give confidence 0.5
