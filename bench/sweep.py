@@ -1,6 +1,7 @@
 """Every real body against every real hand clip in ../shared/data/mocap, with fixed and open
 ends (the side from the hand file's name where its joints do not say it): each pair must splice
-or be refused with a typed error (a code and a message), never crash. Prints one line per pair and a summary; exit 1 if anything crashed.
+or be refused with a typed error (a code and a message), never crash nor collapse (every body
+frame on one hand frame). Prints one line per pair and a summary; exit 1 if anything crashed.
 
     python bench/sweep.py [--only-bvh]
 """
@@ -48,8 +49,14 @@ def main() -> int:
                 t0 = time.perf_counter()
                 try:
                     r = splice_files(body, hand, options=options)
-                    what = f"ok      sides={','.join(r.alignment['sides'])}"
-                    counts["ok"] += 1
+                    frames = [v for v in r.alignment["hand_frame_for_body_frame"] if v is not None]
+                    span = (max(frames) - min(frames)) / max(r.alignment["hand"]["frames"] - 1, 1) if frames else 0.0
+                    if span == 0.0:  # every body frame on one hand frame: a collapsed warp, not an alignment
+                        what = "CRASHED (collapsed warp: one hand frame for the whole take)"
+                        counts["crashed"] += 1
+                    else:
+                        what = f"ok      sides={','.join(r.alignment['sides'])} span={span:.2f}"
+                        counts["ok"] += 1
                 except HandspliceError as e:
                     what = f"refused {e.code}: {str(e)[:90]}"
                     counts["refused"] += 1
