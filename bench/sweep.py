@@ -14,10 +14,11 @@ import time
 import traceback
 from pathlib import Path
 
+from pairs import MOCAP  # the benchmarks' one path to ../shared/data/mocap (run as python bench/sweep.py)
+
 from handsplice.errors import HandspliceError
 from handsplice.pipeline import splice_files
 
-MOCAP = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap"
 TAKES = {"body_quaternius_animated_human_2017.fbx": "Idle"}
 
 

@@ -5,7 +5,9 @@ so a broken set-up (Redis refusing us, a bad config) logs once in a while instea
 
 from __future__ import annotations
 
+import ctypes
 import logging
+import os
 import time
 from typing import Callable, Generic, TypeVar
 
@@ -13,6 +15,7 @@ log = logging.getLogger("handsplice.supervise")
 
 P = TypeVar("P")
 
+PR_SET_PDEATHSIG = 1
 YOUNG_S = 10.0  # a process that dies sooner than this after starting counts as failing to start
 MAX_BACKOFF_S = 30.0
 
@@ -50,3 +53,15 @@ class Supervised(Generic[P]):
         self.restarts += 1
         log.warning("%s started again (restart %d)", self.name, self.restarts)
         return True
+
+
+def die_with(parent_pid: int, sig: int) -> None:
+    """In a child: get `sig` when the parent dies (Linux), so nothing runs on unsupervised: a
+    work horse holding a lease nobody renews, workers beside a restarted parent's, a scheduler
+    holding a dead worker's Redis sockets, anything `serve` started after it is gone."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, sig)
+    except OSError:
+        return
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)

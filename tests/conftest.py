@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import socket
+import threading
 import subprocess
 import sys
 import time
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
+import psutil
 import pytest
 
 from s3_server import s3_server  # noqa: F401  (fixture: a real S3 server, SeaweedFS)
@@ -142,3 +144,23 @@ def service(redis_url, tmp_path_factory) -> Service:
     finally:
         stop(api)
         stop(worker)
+
+
+def peak_rss_growth_mb(pid: int, action) -> tuple[float, object]:
+    """Highest RSS of process `pid` while `action()` runs, above its RSS before, in MB."""
+    proc = psutil.Process(pid)
+    before, peak, done = proc.memory_info().rss, [0], threading.Event()
+
+    def sample():
+        while not done.is_set():
+            peak[0] = max(peak[0], proc.memory_info().rss)
+            time.sleep(0.01)
+
+    t = threading.Thread(target=sample)
+    t.start()
+    try:
+        value = action()
+    finally:
+        done.set()
+        t.join()
+    return (peak[0] - before) / 2**20, value

@@ -15,11 +15,10 @@ from pathlib import Path
 
 import boto3
 import httpx
-import psutil
 import pytest
 from botocore.config import Config
 
-from conftest import free_port, launch, service_env, stop, wait_ready
+from conftest import free_port, launch, peak_rss_growth_mb, service_env, stop, wait_ready
 from lifecycle.s3_store import S3Store, parse_url
 from lifecycle.settings import LifecycleSettings
 from lifecycle.storage import LocalStore, local_file, make_store
@@ -167,26 +166,6 @@ def test_service_on_s3_splices_real_clips(s3_service, mocap_dir):
     for disk in ("api-disk", "worker-disk"):  # nothing went through a local folder
         blobs = s3_service.root / disk / "blobs"
         assert not blobs.exists() or not any(p.is_file() for p in blobs.rglob("*")), disk
-
-
-def peak_rss_growth_mb(pid: int, action) -> tuple[float, object]:
-    """Highest RSS of process `pid` while `action()` runs, above its RSS before, in MB."""
-    proc = psutil.Process(pid)
-    before, peak, done = proc.memory_info().rss, [0], threading.Event()
-
-    def sample():
-        while not done.is_set():
-            peak[0] = max(peak[0], proc.memory_info().rss)
-            time.sleep(0.01)
-
-    t = threading.Thread(target=sample)
-    t.start()
-    try:
-        value = action()
-    finally:
-        done.set()
-        t.join()
-    return (peak[0] - before) / MiB, value
 
 
 def test_100mb_up_and_down_through_the_api_keeps_its_memory_flat(s3_service, mocap_dir, tmp_path):

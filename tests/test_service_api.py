@@ -5,16 +5,15 @@ from __future__ import annotations
 
 import json
 import socket
-import threading
 import time
 import uuid
 from pathlib import Path
 
 import httpx
-import psutil
 import pytest
 from fastapi.testclient import TestClient
 
+from conftest import peak_rss_growth_mb
 from service.app import create_app
 from service.openapi import PATH as OPENAPI_PATH
 from service.openapi import document
@@ -296,22 +295,10 @@ def test_100mb_upload_streams_without_buffering(service, mocap_dir, tmp_path):
         f.write(header + b"MOTION\nFrames: 1\nFrame Time: 0.01\n")
         line = b"0 " * 200 + b"\n"
         f.write(line * (100 * 2**20 // len(line)))
-    proc = psutil.Process(service.api.pid)
-    before, peak, done = proc.memory_info().rss, [0], threading.Event()
-
-    def sample():
-        while not done.is_set():
-            peak[0] = max(peak[0], proc.memory_info().rss)
-            time.sleep(0.02)
-
-    t = threading.Thread(target=sample)
-    t.start()
-    try:
+    def upload():
         with service.client() as c, open(big, "rb") as f:
-            r = c.post("/v1/jobs", files={"body": ("big.bvh", f), "hand": ("h.bvh", b"not a bvh")})
-    finally:
-        done.set()
-        t.join()
+            return c.post("/v1/jobs", files={"body": ("big.bvh", f), "hand": ("h.bvh", b"not a bvh")})
+
+    grew, r = peak_rss_growth_mb(service.api.pid, upload)
     assert_error(r, 422, "bvh_invalid", "hand")
-    grew = (peak[0] - before) / 2**20
     assert grew < 40, f"API memory grew by {grew:.0f} MB during a 100 MB upload"

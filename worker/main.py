@@ -7,7 +7,6 @@ one again if it dies."""
 
 from __future__ import annotations
 
-import ctypes
 import faulthandler
 import logging
 import multiprocessing as mp
@@ -29,9 +28,8 @@ from api_schema.jobs import JobError
 from lifecycle import attempts, logs
 from lifecycle.jobs import records_for
 from lifecycle.settings import LifecycleSettings, get_settings
-from lifecycle.supervise import Supervised
+from lifecycle.supervise import Supervised, die_with
 
-PR_SET_PDEATHSIG = 1
 
 
 def connect(url: str) -> redis.Redis:
@@ -64,19 +62,6 @@ def _warm_matplotlib() -> None:
     fig.colorbar(ax.images[0])
     fig.savefig(io.BytesIO(), format="png")
     plt.close(fig)
-
-
-def _die_with(parent_pid: int, sig: int = signal.SIGKILL) -> None:
-    """Get `sig` when the parent dies (Linux). The work horse is killed, so it never runs on
-    unsupervised, holding a lease nobody renews, while the job is re-queued elsewhere; a forked
-    worker is stopped warm, so a parent started again never finds its predecessor's workers
-    still taking jobs beside its own."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, sig)
-    except OSError:
-        return
-    if os.getppid() != parent_pid:  # the parent died before prctl took effect
-        os._exit(1)
 
 
 def _limit_memory(limit_mb: int) -> None:
@@ -112,7 +97,7 @@ class _Scheduler(rq_scheduler.RQScheduler):
 
 
 def _run_scheduler(scheduler: _Scheduler, worker_pid: int) -> None:
-    _die_with(worker_pid)
+    die_with(worker_pid, signal.SIGKILL)
     rq_scheduler.run(scheduler)
 
 
@@ -130,7 +115,7 @@ class HandspliceWorker(Worker):
         self._job = None  # the delivery being executed
 
     def main_work_horse(self, job, queue):
-        _die_with(os.getppid())
+        die_with(os.getppid(), signal.SIGKILL)
         if self.holds_attempts:
             _limit_memory(self.settings.job_max_memory_mb)
         super().main_work_horse(job, queue)
@@ -271,7 +256,7 @@ def _stop_before_rq_listens() -> None:
 
 def _child(burst: bool, webhooks: bool, parent_pid: int) -> None:
     _stop_before_rq_listens()
-    _die_with(parent_pid, signal.SIGTERM)
+    die_with(parent_pid, signal.SIGTERM)  # stop warm
     _work(burst, webhooks)
 
 

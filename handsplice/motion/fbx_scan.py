@@ -165,24 +165,32 @@ def _descend(name: str, depth: int) -> bool:
 
 def scan_fbx(path: str | Path) -> FbxInfo:
     path = Path(path)
+    version, top, read = top_nodes(path, _descend)
+    if version is None:
+        raise FormatError("not a binary FBX (ASCII FBX is not supported: re-export it as binary FBX)",
+                          where=str(path))
+    return _info(version, {n.name: n for n in top}, read)
+
+
+def top_nodes(path: Path, descend, arrays: int = 0) -> tuple[int | None, list[_Node], int]:
+    """(version, the top-level nodes `descend` keeps, bytes read) of a binary FBX; version None
+    and no nodes when the file is not one. Arrays of up to `arrays` elements are decoded."""
     size = path.stat().st_size
     with open(path, "rb") as f:
         head = f.read(27)
         if not head.startswith(MAGIC):
-            raise FormatError("not a binary FBX (ASCII FBX is not supported: re-export it as binary FBX)",
-                              where=str(path))
+            return None, [], 0
         version = struct.unpack("<I", head[23:27])[0]
         r = _Reader(f, size, str(path))
-        r.read_bytes = 27
+        r.read_bytes, r.arrays = 27, arrays
         wide = version >= 7500
         top = []
         while f.tell() < size - (25 if wide else 13):
-            node = r.node(wide, size, 0, _descend)
+            node = r.node(wide, size, 0, descend)
             if node is None:
                 break
             top.append(node)
-    sections = {n.name: n for n in top}
-    return _info(version, sections, r.read_bytes)
+    return version, top, r.read_bytes
 
 
 def _properties70(node: _Node | None) -> dict[str, list]:

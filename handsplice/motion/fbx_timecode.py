@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from handsplice.motion.fbx_scan import KTIME_PER_SECOND, MAGIC, FbxTake, _Node, _object_name, _Reader
+from handsplice.motion.fbx_scan import KTIME_PER_SECOND, FbxTake, _Node, _object_name, _Reader, top_nodes
 
 FIELDS = ("TCHour", "TCMinute", "TCSecond", "TCFrame", "TCSubframe", "TCRate")
 _SCALE = {"TCHour": 3600.0, "TCMinute": 60.0, "TCSecond": 1.0}
@@ -35,28 +35,10 @@ def _descend(name: str, depth: int) -> bool:
     return name in ("Properties70", "P", "KeyTime", "KeyValueFloat")
 
 
-def _tree(path: Path) -> list[_Node]:
-    size = path.stat().st_size
-    with open(path, "rb") as f:
-        head = f.read(27)
-        if not head.startswith(MAGIC):
-            return []
-        wide = struct.unpack("<I", head[23:27])[0] >= 7500
-        r = _Reader(f, size, str(path))
-        r.arrays = _MAX_KEYS
-        top = []
-        while f.tell() < size - (25 if wide else 13):
-            node = r.node(wide, size, 0, _descend)
-            if node is None:
-                break
-            top.append(node)
-    return top
-
-
 def read_timecode(path: str | Path, take: FbxTake | None, times: np.ndarray, fps: float) -> np.ndarray | None:
     """Each frame's timecode (s) at the take's frame `times` (s), from the root-most model that
     carries animated TC properties in that take; None where no model does."""
-    top = {n.name: n for n in _tree(Path(path))}
+    top = {n.name: n for n in top_nodes(Path(path), _descend, _MAX_KEYS)[1]}
     objects, conns = top.get("Objects"), top.get("Connections")
     if objects is None or conns is None:
         return None
